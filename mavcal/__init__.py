@@ -1,0 +1,3 @@
+"""mavcal: rig calibration of autopilot IMUs over MAVLink."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,44 @@
+"""The `mavcal` command: parses, delegates to the rooms, turns failures into messages and exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mavcal import __version__
+from mavcal.errors import MavcalError, UserAbort
+from mavcal.params import cli as params_cli
+from mavcal.rig import cli as rig_cli
+from mavcal.service import cli as service_cli
+from mavcal.sim import cli as sim_cli
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mavcal", description="Rig calibration of autopilot IMUs (accel, gyro, compass) over MAVLink."
+    )
+    parser.add_argument("--version", action="version", version=f"mavcal {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for room in (service_cli, rig_cli, params_cli, sim_cli):
+        room.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("mavcal: interrupted", file=sys.stderr)
+        return UserAbort.exit_code
+    except MavcalError as exc:
+        print(f"mavcal: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

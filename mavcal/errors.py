@@ -1,0 +1,56 @@
+"""Failure kinds and their exit codes; the CLI prints the message and exits, never a traceback.
+
+Exit codes (documented in README.md):
+  0 success · 1 unexpected internal error · 2 usage/config/input error · 3 link (FC) error ·
+  4 rig error · 5 fit quality · 6 verification failed · 7 parameter upload/validation · 130 user abort
+"""
+
+from __future__ import annotations
+
+
+class MavcalError(Exception):
+    """A failure we can explain to the user. ``exit_code`` tells scripts which kind it was."""
+
+    exit_code = 1
+
+
+class InputError(MavcalError):
+    """A malformed file, a bad option, a config value out of range."""
+
+    exit_code = 2
+
+
+class LinkError(MavcalError):
+    """No heartbeat, a link that stopped answering, a parameter that never echoed."""
+
+    exit_code = 3
+
+
+class RigError(MavcalError):
+    """Servo not found, wrong model or baud, hardware error, lost bus, a plan outside the limits."""
+
+    exit_code = 4
+
+
+class FitQualityError(MavcalError):
+    """The data do not support a trustworthy fit (poorly observable, residuals too large)."""
+
+    exit_code = 5
+
+
+class VerificationError(MavcalError):
+    """The attitude check after calibration did not pass."""
+
+    exit_code = 6
+
+
+class ParamError(MavcalError):
+    """A parameter value refused by validation, or an upload that failed (and was restored)."""
+
+    exit_code = 7
+
+
+class UserAbort(MavcalError):
+    """Ctrl-C: the rig was stopped safely and the vehicle restored."""
+
+    exit_code = 130
