@@ -1,0 +1,168 @@
+"""report.html: one self-contained page (plots embedded as PNG data URIs) from a session bundle.
+
+Reads calibration.json, verification.json and plot_data.npz, so `mavcal report SESSION` can rebuild it.
+plot_data.npz keys: ``resid_<sensor>`` (poses, ) residual norms per pose; ``mag_raw_<inst>`` /
+``mag_cal_<inst>`` (N, 3) field samples; ``allan_tau_<sensor>`` (M,) and ``allan_adev_<sensor>`` (M, 3);
+``man_<k>_t`` (N,), ``man_<k>_ref`` / ``man_<k>_before`` / ``man_<k>_after`` (N, 3) attitude in deg.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+
+from mavcal.service.bundle import read_json
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _residual_plots(data: dict[str, np.ndarray]) -> list[tuple[str, str]]:
+    import matplotlib.pyplot as plt
+
+    out = []
+    for key in sorted(k for k in data if k.startswith("resid_")):
+        fig, ax = plt.subplots(figsize=(6, 2.6))
+        r = data[key]
+        ax.bar(np.arange(len(r)), r)
+        ax.set_xlabel("pose")
+        ax.set_ylabel("|residual| (SI)")
+        ax.set_title(f"fit residual per pose: {key[6:]}")
+        out.append((f"Residuals {key[6:]}", _png(fig)))
+    return out
+
+
+def _mag_plots(data: dict[str, np.ndarray]) -> list[tuple[str, str]]:
+    import matplotlib.pyplot as plt
+
+    out = []
+    for key in sorted(k for k in data if k.startswith("mag_raw_")):
+        inst = key[len("mag_raw_") :]
+        raw, cal = data[key], data.get(f"mag_cal_{inst}")
+        fig, axes = plt.subplots(1, 3, figsize=(10, 3.3))
+        for ax, (i, j) in zip(axes, [(0, 1), (0, 2), (1, 2)], strict=True):
+            ax.plot(raw[:, i], raw[:, j], ".", ms=2, label="before")
+            if cal is not None:
+                ax.plot(cal[:, i], cal[:, j], ".", ms=2, label="after")
+                radius = float(np.median(np.linalg.norm(cal, axis=1)))
+                ang = np.linspace(0, 2 * np.pi, 200)
+                ax.plot(radius * np.cos(ang), radius * np.sin(ang), "k-", lw=0.8, label="sphere |m|")
+            ax.set_aspect("equal")
+            ax.set_xlabel("xyz"[i] + " (gauss)")
+            ax.set_ylabel("xyz"[j] + " (gauss)")
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"compass {inst}: data before and after against the sphere")
+        out.append((f"Magnetometer {inst}", _png(fig)))
+    return out
+
+
+def _allan_plots(data: dict[str, np.ndarray]) -> list[tuple[str, str]]:
+    import matplotlib.pyplot as plt
+
+    out = []
+    for key in sorted(k for k in data if k.startswith("allan_tau_")):
+        sensor = key[len("allan_tau_") :]
+        tau, adev = data[key], data[f"allan_adev_{sensor}"]
+        fig, ax = plt.subplots(figsize=(5, 3.3))
+        for axis in range(3):
+            ax.loglog(tau, adev[:, axis], label="xyz"[axis])
+        ax.set_xlabel("tau (s)")
+        ax.set_ylabel("Allan deviation (SI)")
+        ax.set_title(f"Allan deviation: {sensor}")
+        ax.legend()
+        ax.grid(True, which="both", alpha=0.3)
+        out.append((f"Allan {sensor}", _png(fig)))
+    return out
+
+
+def _maneuver_plots(data: dict[str, np.ndarray], names: list[str]) -> list[tuple[str, str]]:
+    import matplotlib.pyplot as plt
+
+    out = []
+    k = 0
+    while f"man_{k}_t" in data:
+        t = data[f"man_{k}_t"]
+        fig, axes = plt.subplots(3, 1, figsize=(7, 5), sharex=True)
+        for axis, ax in enumerate(axes):
+            ax.plot(t, data[f"man_{k}_ref"][:, axis], "k-", label="reference (encoders)")
+            ax.plot(t, data[f"man_{k}_before"][:, axis], "r--", label="before")
+            ax.plot(t, data[f"man_{k}_after"][:, axis], "b-", lw=0.9, label="after")
+            ax.set_ylabel(["roll", "pitch", "yaw"][axis] + " (deg)")
+        axes[0].legend(fontsize=7, ncol=3)
+        axes[-1].set_xlabel("t (s)")
+        name = names[k] if k < len(names) else f"maneuver {k}"
+        fig.suptitle(f"{name}: attitude, reference vs before and after (paper Fig. 3)")
+        out.append((name, _png(fig)))
+        k += 1
+    return out
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def build_report(session: Path) -> Path:
+    """Write session/report.html from the bundle and return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    manifest = read_json(session / "manifest.json")
+    calibration = read_json(session / "calibration.json")
+    verification = read_json(session / "verification.json") if (session / "verification.json").exists() else {}
+    data: dict[str, np.ndarray] = {}
+    if (session / "plot_data.npz").exists():
+        with np.load(session / "plot_data.npz") as z:
+            data = {k: z[k] for k in z.files}
+    sensor_rows = []
+    for name, s in calibration.get("sensors", {}).items():
+        sig = s.get("sigma_b") or [float("nan")] * 3
+        sensor_rows.append(
+            [name, str(np.round(np.array(s["K"]), 5).tolist()), str(np.round(s["b"], 5)), str(np.round(sig, 6))]
+        )
+    maneuvers = verification.get("maneuvers", [])
+    man_rows = []
+    for m in maneuvers:
+        for label in ("before", "after", "full_fit", "autopilot_before", "autopilot_after"):
+            e = m.get(label)
+            if e:
+                man_rows.append([m["name"], label, f"{e['rms_deg']:.3f}", f"{e['max_deg']:.3f}"])
+    sections = (
+        _residual_plots(data)
+        + _mag_plots(data)
+        + _allan_plots(data)
+        + _maneuver_plots(data, [m["name"] for m in maneuvers])
+    )
+    figures = "".join(
+        f'<figure><img src="{uri}" alt="{html.escape(title)}"><figcaption>{html.escape(title)}</figcaption></figure>'
+        for title, uri in sections
+    )
+    ident = manifest.get("identity", {})
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>mavcal report {html.escape(str(ident.get("uid", "")))}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #aaa;padding:2px 6px;font-size:12px}}figure{{display:inline-block;margin:8px}}</style>
+</head><body>
+<h1>mavcal calibration report</h1>
+<p>FC {html.escape(str(ident.get("autopilot", "?")))} uid {html.escape(str(ident.get("uid", "?")))},
+firmware {html.escape(str(ident.get("firmware_version", "?")))}, plan {html.escape(str(manifest.get("plan", "?")))},
+mavcal {html.escape(str(manifest.get("mavcal_version", "?")))}.</p>
+<h2>Sensors</h2>{_table(sensor_rows, ["sensor", "K", "b", "1-sigma b"])}
+<h2>Verification</h2>{_table(man_rows, ["maneuver", "attitude from", "RMS (deg)", "max (deg)"])}
+<h2>Plots</h2>{figures}
+</body></html>
+"""
+    path = session / "report.html"
+    path.write_text(page)
+    return path
