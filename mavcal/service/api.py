@@ -1,0 +1,368 @@
+"""The calibration service: `mavcal serve`, a FastAPI app over the store and the rigs of this station.
+
+Every route but ``/health`` wants ``Authorization: Bearer TOKEN`` (the OpenAPI schema at
+``/openapi.json`` too, so nothing about the station leaks). A job runs the single calibration session
+on one rig in a thread; its progress is kept and replayed to any number of followers as server-sent
+events (``GET /jobs/{id}/events``: ``progress`` events, then one ``end`` event). A rig runs one job at
+a time (409 otherwise). Bad input gets a 4xx naming what was wrong.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import secrets
+import threading
+import uuid
+import zipfile
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel, ConfigDict, Field
+
+from mavcal.errors import InputError, MavcalError, UserAbort
+from mavcal.service.fleet import session_options
+from mavcal.service.manifest import RigSpec
+from mavcal.service.store import Store, jsonable
+
+PLANS = ("fast", "paper")
+PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}
+
+
+class JobRequest(BaseModel):
+    """Start a calibration of the board mounted on ``rig``."""
+
+    model_config = ConfigDict(extra="forbid")
+    rig: str = Field(min_length=1, description="a rig of this station (GET /rigs)")
+    vehicle: str | None = Field(None, max_length=200, description="a name to record with the session")
+    fc: str | None = Field(None, description="FC connection, default the rig's own (e.g. udpin:127.0.0.1:14550)")
+    plan: str = Field("fast", description="fast | paper | a plan file on the server")
+    autopilot: Literal["auto", "ardupilot", "px4"] = "auto"
+    upload: bool = True
+    expected_uid: int | None = Field(None, ge=0, lt=2**64)
+    thresholds: dict[str, float] = Field(default_factory=dict, description="acceptance thresholds")
+
+
+@dataclass
+class Job:
+    id: str
+    rig: str
+    request: dict[str, Any]
+    created_at: str
+    status: str = "queued"  #: queued | running | done | failed | cancelled
+    session_id: int | None = None
+    error: str | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    stop: threading.Event = field(default_factory=threading.Event)
+    thread: threading.Thread | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.status in ("done", "failed", "cancelled")
+
+    def to_dict(self) -> dict[str, Any]:
+        last = self.events[-1] if self.events else None
+        return {
+            "id": self.id,
+            "rig": self.rig,
+            "status": self.status,
+            "created_at": self.created_at,
+            "session_id": self.session_id,
+            "error": self.error,
+            "request": self.request,
+            "events": len(self.events),
+            "last_event": last,
+        }
+
+
+class JobBoard:
+    """The jobs of this server process; one at a time per rig."""
+
+    def __init__(self, store: Store, rigs: list[RigSpec], out: Path, calibrate: Callable[..., Any] | None) -> None:
+        self.store, self.out = store, out
+        self.rigs = {rig.name: rig for rig in rigs}
+        self._calibrate = calibrate
+        self._jobs: dict[str, Job] = {}
+        self._lock = threading.Lock()
+
+    def busy(self, rig: str) -> Job | None:
+        with self._lock:
+            return next((j for j in self._jobs.values() if j.rig == rig and not j.finished), None)
+
+    def jobs(self) -> list[Job]:
+        with self._lock:
+            return list(self._jobs.values())
+
+    def get(self, job_id: str) -> Job:
+        with self._lock:
+            job = self._jobs.get(job_id)
+        if job is None:
+            raise HTTPException(404, f"no job {job_id!r}")
+        return job
+
+    def start(self, request: JobRequest) -> Job:
+        rig = self.rigs.get(request.rig)
+        if rig is None:
+            raise HTTPException(404, f"no rig named {request.rig!r}; known: {', '.join(sorted(self.rigs)) or 'none'}")
+        if request.plan not in PLANS and not Path(request.plan).is_file():
+            raise HTTPException(400, f"plan {request.plan!r}: expected fast, paper or a plan file on the server")
+        if request.fc is not None:
+            _check_connection(request.fc)
+        with self._lock:
+            running = next((j for j in self._jobs.values() if j.rig == rig.name and not j.finished), None)
+            if running is not None:
+                raise HTTPException(409, f"rig {rig.name!r} is busy with job {running.id}")
+            job = Job(uuid.uuid4().hex[:12], rig.name, request.model_dump(), datetime.now(UTC).isoformat())
+            self._jobs[job.id] = job
+        job.session_id = self.store.open_session(
+            vehicle=request.vehicle, rig=rig.name, batch=None, plan=request.plan, upload=request.upload
+        )
+        job.thread = threading.Thread(target=self._run, args=(job, rig, request), name=f"job-{job.id}", daemon=True)
+        job.thread.start()
+        return job
+
+    def shutdown(self, timeout: float = 60.0) -> None:
+        """Stop every running job safely (the session makes the rig and the FC safe) and wait for them."""
+        for job in self.jobs():
+            job.stop.set()
+        for job in self.jobs():
+            if job.thread is not None:
+                job.thread.join(timeout)
+
+    def _run(self, job: Job, rig: RigSpec, request: JobRequest) -> None:
+        job.status = "running"
+        options = session_options(
+            rig,
+            fc=request.fc,
+            plan=request.plan,
+            autopilot=request.autopilot,
+            upload=request.upload,
+            out=self.out / f"job-{job.id}-s{job.session_id}",
+            expected_uid=request.expected_uid,
+            thresholds=request.thresholds,
+        )
+        calibrate = self._calibrate
+        if calibrate is None:
+            from mavcal.service.session import calibrate
+        try:
+            result = calibrate(options, progress=lambda e: job.events.append(jsonable(e)), stop=job.stop)
+        except UserAbort as exc:
+            job.error = str(exc) or "cancelled"
+            self.store.abandon_session(job.session_id, f"cancelled: {job.error}")
+            job.status = "cancelled"
+            return
+        except Exception as exc:  # the session should not raise; keep the job board consistent anyway
+            job.error = str(exc) if isinstance(exc, MavcalError) else f"internal error: {exc!r}"
+            self.store.abandon_session(job.session_id, job.error, getattr(exc, "exit_code", 1))
+            job.status = "failed"
+            return
+        self.store.finish_session(job.session_id, result)
+        session = self.store.session(job.session_id)
+        job.error = session["error"]
+        job.status = "done" if session["ok"] else "failed"
+
+
+def create_app(
+    store: Store,
+    rigs: list[RigSpec],
+    token: str,
+    *,
+    out: Path = Path("mavcal-sessions"),
+    calibrate: Callable[..., Any] | None = None,
+) -> FastAPI:
+    """The app; ``calibrate`` defaults to the real session (tests of the API alone may pass another)."""
+    if not token:
+        raise InputError("the service needs a non-empty token")
+    board = JobBoard(store, rigs, out, calibrate)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        yield
+        await asyncio.to_thread(board.shutdown)
+
+    app = FastAPI(
+        title="mavcal",
+        summary="Rig calibration of autopilot IMUs: rigs, FCs, jobs and their results",
+        openapi_url=None,
+        docs_url=None,
+        redoc_url=None,
+        lifespan=lifespan,
+    )
+    app.state.board = board
+    bearer = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
+
+    def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+        given = credentials.credentials if credentials else ""
+        if not secrets.compare_digest(given.encode(), token.encode()):
+            raise HTTPException(401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(MavcalError)
+    async def mavcal_error(_: Request, exc: MavcalError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
+
+    @app.get("/health", tags=["service"])
+    def health() -> dict[str, str]:
+        """Liveness, without a token."""
+        return {"status": "ok"}
+
+    api = APIRouter(dependencies=[Depends(authorised)])
+
+    @api.get("/openapi.json", include_in_schema=False)
+    def openapi() -> dict[str, Any]:
+        return app.openapi()
+
+    @api.get("/rigs", tags=["rigs"])
+    def list_rigs() -> list[dict[str, Any]]:
+        """The rigs of this station, and the job each is busy with (or null)."""
+        return [
+            {
+                "name": rig.name,
+                "fc": rig.fc,
+                "port": rig.port,
+                "config": None if rig.config is None else str(rig.config),
+                "job": None if (job := board.busy(rig.name)) is None else job.id,
+            }
+            for rig in board.rigs.values()
+        ]
+
+    @api.get("/fcs", tags=["fcs"])
+    def list_fcs() -> list[dict[str, Any]]:
+        """Every FC the store has seen, most recent first."""
+        return store.fcs()
+
+    @api.get("/fcs/{uid}", tags=["fcs"])
+    def fc_history(
+        uid: Annotated[int, PathParam(ge=0, lt=2**64)], k: Annotated[float, Query(gt=0)] = 3.0
+    ) -> dict[str, Any]:
+        """One FC: its sessions oldest first and its drift (moves beyond ``k`` combined sigma flagged)."""
+        fc = store.fc(uid)
+        if fc is None:
+            raise HTTPException(404, f"no FC with uid {uid} in the store")
+        return {
+            "fc": fc,
+            "sessions": store.sessions(uid=uid),
+            "drift": [item.to_dict() for item in store.drift(uid, k)],
+        }
+
+    @api.get("/jobs", tags=["jobs"])
+    def list_jobs() -> list[dict[str, Any]]:
+        return [job.to_dict() for job in board.jobs()]
+
+    @api.post("/jobs", status_code=202, tags=["jobs"])
+    def start_job(request: JobRequest) -> dict[str, Any]:
+        """Start a calibration on a rig; 404 for an unknown rig, 409 while the rig is busy."""
+        return board.start(request).to_dict()
+
+    @api.get("/jobs/{job_id}", tags=["jobs"])
+    def get_job(job_id: str) -> dict[str, Any]:
+        return board.get(job_id).to_dict()
+
+    @api.post("/jobs/{job_id}/cancel", status_code=202, tags=["jobs"])
+    def cancel_job(job_id: str) -> dict[str, Any]:
+        """Ask a running job to stop; the session brings the rig and the FC back to safety first."""
+        job = board.get(job_id)
+        if job.finished:
+            raise HTTPException(409, f"job {job_id} already ended ({job.status})")
+        job.stop.set()
+        return job.to_dict()
+
+    @api.get("/jobs/{job_id}/events", response_class=EventSourceResponse, tags=["jobs"])
+    async def job_events(job_id: str, request: Request) -> AsyncIterator[ServerSentEvent]:
+        """Progress as server-sent events from the first (``progress``, id = index), then ``end``."""
+        job = board.get(job_id)
+        start = request.headers.get("last-event-id", "")
+        sent = int(start) + 1 if start.isdigit() else 0
+        while True:
+            finished = job.finished
+            while sent < len(job.events):
+                yield ServerSentEvent(event="progress", id=str(sent), data=job.events[sent])
+                sent += 1
+            if finished:
+                yield ServerSentEvent(event="end", data=job.to_dict())
+                return
+            await asyncio.sleep(0.05)
+
+    @api.get("/sessions", tags=["sessions"])
+    def list_sessions(batch: str | None = None, uid: Annotated[int | None, Query(ge=0)] = None) -> list[dict]:
+        return store.sessions(batch=batch, uid=uid)
+
+    @api.get("/sessions/{session_id}", tags=["sessions"])
+    def get_session(session_id: int) -> dict[str, Any]:
+        """The full result: identity, calibration, verification, parameters and the backup."""
+        return _session(store, session_id)
+
+    @api.get("/sessions/{session_id}/bundle", tags=["sessions"], response_class=Response)
+    def get_bundle(session_id: int) -> Response:
+        """The session folder as a zip."""
+        folder = _bundle(store, session_id)
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+            for path in sorted(folder.rglob("*")):
+                if path.is_file():
+                    archive.write(path, path.relative_to(folder))
+        headers = {"Content-Disposition": f'attachment; filename="session-{session_id}.zip"'}
+        return Response(buffer.getvalue(), media_type="application/zip", headers=headers)
+
+    @api.get("/sessions/{session_id}/params", tags=["sessions"], response_class=PlainTextResponse)
+    def get_params(
+        session_id: int, format: Annotated[Literal["param", "parm", "params", "json"], Query()] = "param"
+    ) -> Response:
+        """The parameter file the session exported (ArduPilot .param, MAVProxy .parm, QGC .params, JSON)."""
+        session = _session(store, session_id)
+        folder = Path(session["bundle"]) / "params" if session["bundle"] else None
+        files = sorted(folder.glob(f"*{PARAM_FORMATS[format]}")) if folder and folder.is_dir() else []
+        if not files:
+            raise HTTPException(404, f"session {session_id} has no exported {format} parameter file")
+        media = "application/json" if format == "json" else "text/plain"
+        name = f"session-{session_id}{PARAM_FORMATS[format]}"
+        headers = {"Content-Disposition": f'attachment; filename="{name}"'}
+        return Response(files[0].read_bytes(), media_type=media, headers=headers)
+
+    app.include_router(api)
+    return app
+
+
+def _session(store: Store, session_id: int) -> dict[str, Any]:
+    session = store.session(session_id)
+    if session is None:
+        raise HTTPException(404, f"no session {session_id}")
+    return session
+
+
+def _bundle(store: Store, session_id: int) -> Path:
+    session = _session(store, session_id)
+    folder = Path(session["bundle"]) if session["bundle"] else None
+    if folder is None or not folder.is_dir():
+        raise HTTPException(404, f"session {session_id} has no bundle on this server")
+    return folder
+
+
+def _check_connection(text: str) -> None:
+    from mavcal.mavlink_bridge.connection import parse_connection
+
+    try:
+        parse_connection(text)
+    except InputError as exc:
+        raise HTTPException(400, str(exc)) from exc
+
+
+def serve(store: Store, rigs: list[RigSpec], *, host: str, port: int, token: str | None, out: Path) -> int:
+    """Run the service until Ctrl-C; prints the URL and, when it made one up, the token."""
+    import uvicorn
+
+    if token is None:
+        token = secrets.token_urlsafe(24)
+        print(f"token={token}", flush=True)
+    app = create_app(store, rigs, token, out=out)
+    print(f"url=http://{host}:{port}", flush=True)
+    uvicorn.run(app, host=host, port=port, log_level="warning")
+    return 0

@@ -1,0 +1,94 @@
+"""Fleet summaries from the store: one row per vehicle of a batch, as a rich table, CSV or an HTML page."""
+
+from __future__ import annotations
+
+import csv
+import html
+import math
+from pathlib import Path
+from typing import Any
+
+from mavcal.service.store import Store
+
+COLUMNS = (
+    "batch",
+    "vehicle",
+    "rig",
+    "status",
+    "uid",
+    "session",
+    "exit_code",
+    "verification",
+    "started_at",
+    "finished_at",
+    "sensors",
+    "max_sigma_b",
+    "error",
+    "bundle",
+)
+
+
+def batch_rows(store: Store, batch: str) -> list[dict[str, Any]]:
+    """Each vehicle of the batch with its latest session (in the order the batch first met them)."""
+    rows = []
+    for vehicle, entry in store.batch_entries(batch).items():
+        session = store.session(entry["session_id"]) if entry["session_id"] else None
+        row: dict[str, Any] = dict.fromkeys(COLUMNS)
+        row.update(batch=batch, vehicle=vehicle, rig=entry["rig"], status=entry["status"])
+        if session is not None:
+            sensors = session["calibration"]["sensors"]
+            sigmas = [abs(float(s)) for fit in sensors.values() for s in (fit.get("sigma_b") or [])]
+            row.update(
+                uid=session["uid"],
+                session=session["id"],
+                exit_code=session["exit_code"],
+                verification=session["verification_passed"],
+                started_at=session["started_at"],
+                finished_at=session["finished_at"],
+                sensors=" ".join(sorted(sensors)),
+                max_sigma_b=max(sigmas) if sigmas else None,
+                error=session["error"],
+                bundle=session["bundle"],
+            )
+        rows.append(row)
+    return rows
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: "" if row[k] is None else row[k] for k in COLUMNS})
+
+
+def write_html(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    """A self-contained page (no scripts, no external files) with one table and a status count."""
+    counts: dict[str, int] = {}
+    for row in rows:
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in COLUMNS)
+    body = "\n".join(
+        f'<tr class="{html.escape(str(row["status"]))}">'
+        + "".join(f"<td>{html.escape(format_cell(row[c]))}</td>" for c in COLUMNS)
+        + "</tr>"
+        for row in rows
+    )
+    summary = ", ".join(f"{n} {html.escape(s)}" for s, n in sorted(counts.items())) or "no vehicles"
+    path.write_text(
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{html.escape(title)}</title><style>"
+        "body{font-family:sans-serif}table{border-collapse:collapse}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}"
+        "tr.done{background:#e8f6e8}tr.failed{background:#fbe4e4}"
+        f"</style></head><body><h1>{html.escape(title)}</h1><p>{summary}</p>"
+        f"<table><thead><tr>{head}</tr></thead><tbody>\n{body}\n</tbody></table></body></html>\n"
+    )
+
+
+def format_cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.3g}"
+    return str(value)

@@ -1,0 +1,451 @@
+"""The results store: every FC (by uid), every session, its calibration, verification and parameter backup.
+
+SQLAlchemy 2.x ORM over a SQLite file by default (embedded, nothing to install) or PostgreSQL by URL
+(``postgresql+psycopg://user:pw@host/db``) when several stations share one store. It also keeps the
+state of each fleet batch so that an interrupted batch resumes without redoing finished vehicles.
+
+The uid is kept as decimal text: an ArduPilot uid is a uint64, which overflows a signed BIGINT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+    create_engine,
+    select,
+)
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError, OperationalError
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship, sessionmaker
+
+from mavcal.errors import InputError
+
+PENDING, RUNNING, DONE, FAILED = "pending", "running", "done", "failed"
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class FC(Base):
+    __tablename__ = "fcs"
+    uid: Mapped[str] = mapped_column(String(24), primary_key=True)
+    name: Mapped[str | None] = mapped_column(String(200))
+    autopilot: Mapped[str | None] = mapped_column(String(40))
+    board: Mapped[str | None] = mapped_column(String(200))
+    firmware_version: Mapped[str | None] = mapped_column(String(100))
+    first_seen: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    last_seen: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    sessions: Mapped[list[CalSession]] = relationship(back_populates="fc", order_by="CalSession.id")
+
+
+class CalSession(Base):
+    __tablename__ = "sessions"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    fc_uid: Mapped[str | None] = mapped_column(ForeignKey("fcs.uid"))
+    vehicle: Mapped[str | None] = mapped_column(String(200))
+    rig: Mapped[str | None] = mapped_column(String(200))
+    batch: Mapped[str | None] = mapped_column(String(200))
+    plan: Mapped[str | None] = mapped_column(String(400))
+    upload: Mapped[bool] = mapped_column(Boolean, default=True)
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    ok: Mapped[bool | None] = mapped_column(Boolean)
+    exit_code: Mapped[int | None] = mapped_column(Integer)
+    error: Mapped[str | None] = mapped_column(Text)
+    bundle: Mapped[str | None] = mapped_column(Text)
+    identity: Mapped[dict] = mapped_column(JSON, default=dict)
+    projection: Mapped[dict] = mapped_column(JSON, default=dict)
+    fc: Mapped[FC | None] = relationship(back_populates="sessions")
+    calibrations: Mapped[list[Calibration]] = relationship(cascade="all, delete-orphan", order_by="Calibration.sensor")
+    verification: Mapped[Verification | None] = relationship(cascade="all, delete-orphan")
+    parameters: Mapped[list[Parameter]] = relationship(cascade="all, delete-orphan", order_by="Parameter.name")
+
+
+class Calibration(Base):
+    """One sensor's fit: y_cal = K @ y_raw + b with 1-sigma per element (SI, see calibration.json)."""
+
+    __tablename__ = "calibrations"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    sensor: Mapped[str] = mapped_column(String(40))
+    K: Mapped[list] = mapped_column(JSON)
+    b: Mapped[list] = mapped_column(JSON)
+    sigma_K: Mapped[list | None] = mapped_column(JSON)
+    sigma_b: Mapped[list | None] = mapped_column(JSON)
+    details: Mapped[dict] = mapped_column(JSON, default=dict)
+
+
+class Verification(Base):
+    __tablename__ = "verifications"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), unique=True)
+    passed: Mapped[bool | None] = mapped_column(Boolean)
+    maneuvers: Mapped[list] = mapped_column(JSON, default=list)
+
+
+class Parameter(Base):
+    """A parameter value: ``kind`` "backup" (before the first change) or "params" (uploaded / proposed)."""
+
+    __tablename__ = "parameters"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    kind: Mapped[str] = mapped_column(String(10))
+    name: Mapped[str] = mapped_column(String(64))
+    value: Mapped[float] = mapped_column(Float)
+
+
+class BatchEntry(Base):
+    """Where one vehicle of a fleet batch stands; the resume state."""
+
+    __tablename__ = "batch_entries"
+    __table_args__ = (UniqueConstraint("batch", "vehicle"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    batch: Mapped[str] = mapped_column(String(200))
+    vehicle: Mapped[str] = mapped_column(String(200))
+    rig: Mapped[str | None] = mapped_column(String(200))
+    status: Mapped[str] = mapped_column(String(10), default=PENDING)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id"))
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+@dataclass(frozen=True)
+class DriftItem:
+    """How far one calibration element moved between two sessions, against their combined 1-sigma."""
+
+    sensor: str
+    element: str  #: "K[i][j]" or "b[i]"
+    from_session: int
+    to_session: int
+    old: float
+    new: float
+    delta: float
+    sigma: float  #: sqrt(sigma_old² + sigma_new²); NaN when a sigma was not recorded
+    z: float  #: |delta| / sigma
+    exceeds: bool  #: z > k (the k the drift was asked with)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def now() -> datetime:
+    return datetime.now(UTC)
+
+
+class Store:
+    """One results store; safe to share between threads (each call opens its own ORM session)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        connect_args = {"check_same_thread": False, "timeout": 30} if url.startswith("sqlite") else {}
+        try:
+            self.engine = create_engine(url, connect_args=connect_args)
+            Base.metadata.create_all(self.engine)
+        except (ArgumentError, NoSuchModuleError) as exc:
+            raise InputError(f"store URL {url!r} is not a valid SQLAlchemy URL: {exc}") from exc
+        except OperationalError as exc:
+            raise InputError(f"cannot open the store {_safe(url)}: {exc.orig}") from exc
+        self._session = sessionmaker(self.engine, expire_on_commit=False)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    # -- sessions -----------------------------------------------------------------------------------
+
+    def open_session(
+        self,
+        *,
+        vehicle: str | None = None,
+        rig: str | None = None,
+        batch: str | None = None,
+        plan: str | None = None,
+        upload: bool = True,
+    ) -> int:
+        """Record that a calibration started; returns the session id."""
+        with self._session.begin() as db:
+            row = CalSession(vehicle=vehicle, rig=rig, batch=batch, plan=plan, upload=upload, started_at=now())
+            db.add(row)
+            db.flush()
+            return row.id
+
+    def finish_session(self, session_id: int, result: Any) -> None:
+        """Record a SessionResult (or its ``to_dict()``): FC, per sensor fit, verification, parameters."""
+        data = result if isinstance(result, dict) else result.to_dict()
+        with self._session.begin() as db:
+            row = db.get(CalSession, session_id)
+            if row is None:
+                raise InputError(f"no session {session_id} in the store")
+            identity = jsonable(data.get("identity") or {})
+            row.finished_at = now()
+            row.ok = bool(data.get("ok"))
+            row.exit_code = data.get("exit_code")
+            row.error = data.get("error")
+            row.bundle = None if data.get("bundle") is None else str(data["bundle"])
+            row.identity = identity
+            calibration = data.get("calibration") or {}
+            row.projection = jsonable(calibration.get("projection") or {})
+            if identity.get("uid") is not None:
+                row.fc = self._touch_fc(db, identity, row.vehicle)
+            for sensor, fit in (calibration.get("sensors") or {}).items():
+                fit = jsonable(fit)
+                row.calibrations.append(
+                    Calibration(
+                        sensor=sensor,
+                        K=fit.pop("K"),
+                        b=fit.pop("b"),
+                        sigma_K=fit.pop("sigma_K", None),
+                        sigma_b=fit.pop("sigma_b", None),
+                        details=fit,
+                    )
+                )
+            verification = data.get("verification")
+            if verification:
+                row.verification = Verification(
+                    passed=verification.get("passed"),
+                    maneuvers=jsonable(verification.get("maneuvers") or []),
+                )
+            for kind in ("backup", "params"):
+                for name, value in (data.get(kind) or {}).items():
+                    row.parameters.append(Parameter(kind=kind, name=name, value=float(value)))
+
+    def abandon_session(self, session_id: int, reason: str, exit_code: int = 130) -> None:
+        """Close a session that never produced a result (interrupted, killed)."""
+        with self._session.begin() as db:
+            row = db.get(CalSession, session_id)
+            if row is not None and row.finished_at is None:
+                row.finished_at, row.ok, row.exit_code, row.error = now(), False, exit_code, reason
+
+    def session(self, session_id: int) -> dict[str, Any] | None:
+        with self._session() as db:
+            row = db.get(CalSession, session_id)
+            return None if row is None else _session_dict(row, full=True)
+
+    def sessions(self, *, batch: str | None = None, uid: int | None = None) -> list[dict[str, Any]]:
+        query = select(CalSession).order_by(CalSession.id)
+        if batch is not None:
+            query = query.where(CalSession.batch == batch)
+        if uid is not None:
+            query = query.where(CalSession.fc_uid == str(uid))
+        with self._session() as db:
+            return [_session_dict(row, full=False) for row in db.scalars(query)]
+
+    # -- FCs, history, drift -----------------------------------------------------------------------
+
+    def fcs(self) -> list[dict[str, Any]]:
+        with self._session() as db:
+            return [_fc_dict(row) for row in db.scalars(select(FC).order_by(FC.last_seen.desc()))]
+
+    def fc(self, uid: int) -> dict[str, Any] | None:
+        with self._session() as db:
+            row = db.get(FC, str(uid))
+            return None if row is None else _fc_dict(row)
+
+    def history(self, uid: int) -> list[dict[str, Any]]:
+        """Every session of one FC, oldest first, with its calibration and verification."""
+        with self._session() as db:
+            rows = db.scalars(select(CalSession).where(CalSession.fc_uid == str(uid)).order_by(CalSession.id))
+            return [_session_dict(row, full=True) for row in rows]
+
+    def drift(self, uid: int, k: float = 3.0) -> list[DriftItem]:
+        """Element by element, how each sensor's K and b moved between consecutive good calibrations.
+
+        ``exceeds`` is set where the move is larger than ``k`` times the combined 1-sigma of the two fits:
+        beyond what the fits' own uncertainty explains, so the sensor itself changed.
+        """
+        with self._session() as db:
+            rows = db.scalars(
+                select(CalSession).where(CalSession.fc_uid == str(uid), CalSession.ok.is_(True)).order_by(CalSession.id)
+            ).all()
+            items: list[DriftItem] = []
+            last: dict[str, tuple[int, Calibration]] = {}
+            for row in rows:
+                for cal in row.calibrations:
+                    if cal.sensor in last:
+                        before_id, before = last[cal.sensor]
+                        items += _drift(cal.sensor, before_id, before, row.id, cal, k)
+                    last[cal.sensor] = (row.id, cal)
+            return items
+
+    # -- batch state -------------------------------------------------------------------------------
+
+    def batch_entries(self, batch: str) -> dict[str, dict[str, Any]]:
+        with self._session() as db:
+            rows = db.scalars(select(BatchEntry).where(BatchEntry.batch == batch).order_by(BatchEntry.id))
+            return {row.vehicle: _entry_dict(row) for row in rows}
+
+    def batches(self) -> list[str]:
+        with self._session() as db:
+            return list(db.scalars(select(BatchEntry.batch).distinct().order_by(BatchEntry.batch)))
+
+    def set_entry(
+        self,
+        batch: str,
+        vehicle: str,
+        status: str,
+        *,
+        rig: str | None = None,
+        session_id: int | None = None,
+    ) -> None:
+        with self._session.begin() as db:
+            row = db.scalar(select(BatchEntry).where(BatchEntry.batch == batch, BatchEntry.vehicle == vehicle))
+            if row is None:
+                row = BatchEntry(batch=batch, vehicle=vehicle)
+                db.add(row)
+            row.status, row.updated_at = status, now()
+            if rig is not None:
+                row.rig = rig
+            if session_id is not None:
+                row.session_id = session_id
+
+    def _touch_fc(self, db: Session, identity: dict[str, Any], vehicle: str | None) -> FC:
+        uid = str(int(identity["uid"]))
+        fc = db.get(FC, uid)
+        if fc is None:
+            fc = FC(uid=uid, first_seen=now())
+            db.add(fc)
+        fc.last_seen = now()
+        fc.name = vehicle or fc.name
+        fc.autopilot = _text(identity.get("autopilot")) or fc.autopilot
+        fc.board = _text(identity.get("board")) or fc.board
+        fc.firmware_version = _text(identity.get("firmware_version")) or fc.firmware_version
+        return fc
+
+
+def _drift(
+    sensor: str, before_id: int, before: Calibration, after_id: int, after: Calibration, k: float
+) -> list[DriftItem]:
+    pairs: list[tuple[str, float, float, float | None, float | None]] = []
+    for i in range(3):
+        for j in range(3):
+            pairs.append(
+                (f"K[{i}][{j}]", before.K[i][j], after.K[i][j], _at(before.sigma_K, i, j), _at(after.sigma_K, i, j))
+            )
+    for i in range(3):
+        pairs.append((f"b[{i}]", before.b[i], after.b[i], _at(before.sigma_b, i), _at(after.sigma_b, i)))
+    items = []
+    for element, old, new, s_old, s_new in pairs:
+        delta = float(new) - float(old)
+        sigma = math.nan if s_old is None or s_new is None else math.hypot(s_old, s_new)
+        if math.isnan(sigma):
+            z = math.nan
+        elif sigma > 0:
+            z = abs(delta) / sigma
+        else:
+            z = 0.0 if delta == 0 else math.inf
+        items.append(
+            DriftItem(sensor, element, before_id, after_id, float(old), float(new), delta, sigma, z, bool(z > k))
+        )
+    return items
+
+
+def _at(values: list | None, i: int, j: int | None = None) -> float | None:
+    if values is None:
+        return None
+    value = values[i] if j is None else values[i][j]
+    return None if value is None else float(value)
+
+
+def _utc(stamp: datetime | None) -> str | None:
+    if stamp is None:
+        return None
+    return (stamp if stamp.tzinfo else stamp.replace(tzinfo=UTC)).isoformat()
+
+
+def _fc_dict(row: FC) -> dict[str, Any]:
+    return {
+        "uid": int(row.uid),
+        "name": row.name,
+        "autopilot": row.autopilot,
+        "board": row.board,
+        "firmware_version": row.firmware_version,
+        "first_seen": _utc(row.first_seen),
+        "last_seen": _utc(row.last_seen),
+        "sessions": len(row.sessions),
+    }
+
+
+def _session_dict(row: CalSession, *, full: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "id": row.id,
+        "uid": None if row.fc_uid is None else int(row.fc_uid),
+        "vehicle": row.vehicle,
+        "rig": row.rig,
+        "batch": row.batch,
+        "plan": row.plan,
+        "upload": row.upload,
+        "started_at": _utc(row.started_at),
+        "finished_at": _utc(row.finished_at),
+        "ok": row.ok,
+        "exit_code": row.exit_code,
+        "error": row.error,
+        "bundle": row.bundle,
+        "verification_passed": None if row.verification is None else row.verification.passed,
+    }
+    if full:
+        out["identity"] = row.identity
+        out["calibration"] = {
+            "sensors": {
+                c.sensor: {"K": c.K, "b": c.b, "sigma_K": c.sigma_K, "sigma_b": c.sigma_b, **c.details}
+                for c in row.calibrations
+            },
+            "projection": row.projection,
+        }
+        out["verification"] = (
+            None
+            if row.verification is None
+            else {"passed": row.verification.passed, "maneuvers": row.verification.maneuvers}
+        )
+        out["params"] = {p.name: p.value for p in row.parameters if p.kind == "params"}
+        out["backup"] = {p.name: p.value for p in row.parameters if p.kind == "backup"}
+    return out
+
+
+def _entry_dict(row: BatchEntry) -> dict[str, Any]:
+    return {
+        "vehicle": row.vehicle,
+        "rig": row.rig,
+        "status": row.status,
+        "session_id": row.session_id,
+        "updated_at": _utc(row.updated_at),
+    }
+
+
+def jsonable(value: Any) -> Any:
+    """numpy arrays and scalars, Paths and tuples into plain JSON types (the result may carry numpy)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else str(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return str(value)
+
+
+def _text(value: Any) -> str | None:
+    return None if value is None else str(value)
+
+
+def _safe(url: str) -> str:
+    """The URL without its password, for messages."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except ArgumentError:
+        return url
