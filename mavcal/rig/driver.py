@@ -228,7 +228,7 @@ class ServoBus:
             self._profile_writer, [[int(a), int(v)] for a, v in zip(acceleration, velocity, strict=True)], "profiles"
         )
 
-    def read_status(self) -> Status:
+    def read_status(self, check_alert: bool = True) -> Status:
         """Sync-read of 120..135 from all three; lost packets are retried, an Alert raises HardwareError."""
         for _attempt in range(self.retries):
             rows, failed = self._sync_read_once()
@@ -241,7 +241,7 @@ class ServoBus:
             )
         errors = [err for _data, err in rows]
         for i, err in enumerate(errors):
-            if err & dxl.ERRBIT_ALERT:
+            if check_alert and err & dxl.ERRBIT_ALERT:
                 bits = self.hardware_error(i)
                 raise HardwareError(
                     f"joint {self.names[i]} (ID {self.ids[i]}): hardware error: {describe_hardware_error(bits)}; "

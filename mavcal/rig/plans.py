@@ -216,7 +216,8 @@ def fast_plan(hold_samples: int = 200) -> Plan:
     sweep = []
     for k, pitch in enumerate((-60, -20, 20, 60)):
         ends = (-180, 180) if k % 2 == 0 else (180, -180)
-        sweep += [_deg(ends[0], pitch, 90 * k - 90), _deg(0, pitch, 90 * k - 45), _deg(ends[1], pitch, 90 * k)]
+        yaw = 90 * k - 180  # each pitch level at a new heading, so the field is seen from all sides
+        sweep += [_deg(ends[0], pitch, yaw), _deg(0, pitch, yaw + 45), _deg(ends[1], pitch, yaw + 90)]
     segs.append(Sweep(tuple(sweep), 30.0))
     segs.append(StaticPose(LEVEL, short))
     return Plan("fast", tuple(segs))
