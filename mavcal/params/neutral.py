@@ -1,0 +1,52 @@
+"""Raw sensor data two ways: neutralise the autopilot's calibration, or undo it in software.
+
+Neutralising writes identity values (some need a reboot); inverting leaves the vehicle untouched
+and maps each reported sample back through the exact inverse of the chain now in force:
+``raw = chain.inverse().apply(reported)``. Both give the same raw data (tests/params).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavcal.conventions.sensor_model import Affine3
+from mavcal.errors import InputError
+from mavcal.params.firmware import firmware
+from mavcal.params.values import Params, f32
+
+
+@dataclass(frozen=True)
+class NeutralPlan:
+    """The parameter changes that neutralise a vehicle, and those among them that need a reboot."""
+
+    values: dict[str, float]
+    reboot: tuple[str, ...]
+
+
+def neutral_plan(flavour: str, current: Params) -> NeutralPlan:
+    """Only the values that differ from the vehicle's current ones (compared as float32)."""
+    fw = firmware(flavour)
+    changes = {n: v for n, v in fw.neutral(current).items() if f32(current[n]) != f32(v)}
+    return NeutralPlan(changes, tuple(n for n in changes if fw.needs_reboot(n)))
+
+
+def stream_chain(flavour: str, params: Params, sensor: str, instance: int, source: str = "SCALED_IMU") -> Affine3:
+    """What turns raw data into the numbers a stream carries.
+
+    PX4's SCALED_IMUn mag fields are the raw driver output (autopilot_facts.md §4.4), and PX4's
+    HIGHRES_IMU has the EKF's bias estimates subtracted, so it cannot be inverted.
+    """
+    if flavour == "px4" and source == "HIGHRES_IMU":
+        raise InputError("PX4's HIGHRES_IMU has the EKF bias estimates subtracted: invert SCALED_IMU data instead")
+    if flavour == "px4" and sensor == "mag":
+        return Affine3()
+    return firmware(flavour).chain(params, sensor, instance)
+
+
+def raw_from_reported(
+    flavour: str, params: Params, sensor: str, instance: int, reported: np.ndarray, source: str = "SCALED_IMU"
+) -> np.ndarray:
+    """(N, 3) reported samples back to the raw samples the neutral vehicle would have sent."""
+    return stream_chain(flavour, params, sensor, instance, source).inverse().apply(reported)
