@@ -54,6 +54,14 @@ class Link:
             except OSError as exc:
                 raise LinkError(f"{self.endpoint.text}: send failed: {exc}") from exc
 
+    def write_raw(self, packet: bytes) -> None:
+        """Send bytes that are already a MAVLink packet (from another MAVLink stack, e.g. mavsdk)."""
+        with self._send_lock:
+            try:
+                self.conn.write(packet)
+            except OSError as exc:
+                raise LinkError(f"{self.endpoint.text}: send failed: {exc}") from exc
+
     @property
     def mav(self):
         """The MAVLink encoder (build messages with ``link.mav.<name>_encode(...)``)."""

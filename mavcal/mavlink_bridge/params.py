@@ -93,7 +93,35 @@ def _check_name(name: str) -> str:
     return name
 
 
-class ParamClient:
+class ParamInterface:
+    """What every parameter backend offers; set_many is built on set."""
+
+    def fetch_all(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    def get(self, name: str) -> float:
+        raise NotImplementedError
+
+    def set(self, name: str, value: float) -> float:
+        raise NotImplementedError
+
+    @property
+    def types(self) -> dict[str, int]:
+        raise NotImplementedError
+
+    def set_many(self, values: dict[str, float]) -> None:
+        """Set each in order; stop at the first failure, naming it and what was already set."""
+        done: list[str] = []
+        for name, value in values.items():
+            try:
+                self.set(name, value)
+            except (LinkError, ParamError, InputError) as exc:
+                already = f"; already set: {', '.join(done)}" if done else "; nothing was set before it"
+                raise type(exc)(f"set_many stopped at {name}: {exc}{already}") from exc
+            done.append(name)
+
+
+class ParamClient(ParamInterface):
     """Parameters of one component, through a :class:`Link`.
 
     ``attempts`` and ``timeout`` (s per attempt) apply to reads and writes; the defaults are
@@ -251,14 +279,3 @@ class ParamClient:
                 f"attempts of {self.timeout:g} s"
             )
         raise ParamError(f"parameter {name}: asked for {value!r}, the vehicle kept {echoed!r}")
-
-    def set_many(self, values: dict[str, float]) -> None:
-        """Set each in order; stop at the first failure, naming it and what was already set."""
-        done: list[str] = []
-        for name, value in values.items():
-            try:
-                self.set(name, value)
-            except (LinkError, ParamError, InputError) as exc:
-                already = f"; already set: {', '.join(done)}" if done else "; nothing was set before it"
-                raise type(exc)(f"set_many stopped at {name}: {exc}{already}") from exc
-            done.append(name)
