@@ -36,6 +36,7 @@ from mavcal.service.store import Store, jsonable
 
 PLANS = ("fast", "paper")
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}
+BEARER = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
 
 class JobRequest(BaseModel):
@@ -198,9 +199,8 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.board = board
-    bearer = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
-    def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+    def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         given = credentials.credentials if credentials else ""
         if not secrets.compare_digest(given.encode(), token.encode()):
             raise HTTPException(401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
