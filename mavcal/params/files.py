@@ -33,7 +33,7 @@ class ParamFile:
 def format_value(value: float, ptype: int | None = None) -> str:
     """Integers exactly; anything else as the shortest decimal that reads back to the same float32."""
     v = canonical(value, ptype)
-    if ptype in INT_TYPES or (float(v).is_integer() and abs(v) < 2**31):
+    if float(v).is_integer():
         return str(int(v))
     if ptype == REAL64:
         return repr(v)
@@ -161,13 +161,14 @@ def _load_json(text: str, lines: _Lines) -> None:
 
 def read(path: str | Path, fmt: str | None = None) -> ParamFile:
     path = Path(path)
+    fmt = format_of(path, fmt)
     try:
         text = path.read_text()
     except OSError as exc:
         raise InputError(f"cannot read parameter file {path}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text file") from None
-    return loads(text, format_of(path, fmt), str(path))
+    return loads(text, fmt, str(path))
 
 
 @dataclass(frozen=True)

@@ -46,11 +46,13 @@ class Envelope:
 
     @classmethod
     def sphere(cls, n: int = 400, g: float = G0, rate_rad_s: float = 1.0, field_gauss: float = 0.5) -> Envelope:
-        """Every orientation: n directions spread evenly (Fibonacci) over the sphere."""
-        k = np.arange(n) + 0.5
-        polar = np.arccos(1 - 2 * k / n)
+        """Every orientation: n directions spread evenly (Fibonacci) over the sphere, in antipodal pairs
+        so that the mean is zero and a refitted offset is the zero-input reading."""
+        k = np.arange(n // 2) + 0.5
+        polar = np.arccos(1 - k / (n // 2))
         azimuth = np.pi * (1 + 5**0.5) * k
-        u = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
+        half = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
+        u = np.concatenate([half, -half])
         return cls(g * u, rate_rad_s * u, field_gauss * u)
 
     def of(self, sensor: str) -> np.ndarray:

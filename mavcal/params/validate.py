@@ -18,6 +18,7 @@ from mavcal.params import ardupilot, px4
 from mavcal.params.rotations import ARDUPILOT_ENUM
 from mavcal.params.values import Params, f32
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 Rule = tuple[str, Callable[[float], bool], str]  # (name pattern, accepts value, the limit in words)
 
 _AP_ROTATIONS = set(ARDUPILOT_ENUM) | set(ardupilot.CUSTOM_ROTATIONS)
@@ -63,7 +64,7 @@ RULES = {"ardupilot": ARDUPILOT_RULES, "px4": PX4_RULES}
 def _range_violations(flavour: str, values: Params) -> list[str]:
     found = []
     for name, value in values.items():
-        if not math.isfinite(value) or not math.isfinite(f32(value)):
+        if not math.isfinite(value) or abs(value) > FLOAT32_MAX:
             found.append(f"{name}={value} is not a finite float32")
             continue
         for pattern, accepts, limit in RULES[flavour]:

@@ -38,8 +38,9 @@ def f32(value: float) -> float:
 
 
 def canonical(value: float, ptype: int | None = None) -> float:
-    """The stored value: exact integers for integer types (and untyped integers), float32 otherwise."""
-    if ptype in INT_TYPES or (ptype is None and float(value).is_integer()):
+    """The stored value: exact integers for integer types (and untyped int32-sized integers, which may
+    be device ids), float32 rounding otherwise."""
+    if ptype in INT_TYPES or (ptype is None and float(value).is_integer() and abs(value) < 2**31):
         return float(int(round(value)))
     if ptype == REAL64:
         return float(value)
