@@ -252,26 +252,29 @@ class ParamClient(ParamInterface):
         """Set and verify: returns the echoed value, equal to ``value`` as the vehicle stores it.
 
         LinkError if the vehicle never echoes (unknown name, lost link); ParamError if it keeps
-        echoing another value (refused, clamped or read-only).
+        echoing another value (refused, clamped or read-only). A C-cast autopilot ignores the type
+        in PARAM_SET, so an unknown type is learnt from the echo; a bytewise one needs it first.
         """
         _check_name(name)
-        if name not in self._types:
+        if name not in self._types and self.encoding == "bytewise":
             self.get(name)
-        param_type = self._types[name]
-        value = check_value(name, value, param_type)
-        wire = encode_value(value, param_type, self.encoding)
+        param_type = self._types.get(name)
+        wire_type = REAL32 if param_type is None else param_type
+        value = check_value(name, value, wire_type)
+        wire = encode_value(value, wire_type, self.encoding)
         link, (sysid, compid) = self._link, self._target
         echoed: float | None = None
         with link.subscribe("PARAM_VALUE") as q:
             for _ in range(self.attempts):
-                link.send(link.mav.param_set_encode(sysid, compid, name.encode(), wire, param_type))
+                link.send(link.mav.param_set_encode(sysid, compid, name.encode(), wire, wire_type))
                 deadline = time.monotonic() + self.timeout
                 while True:
                     got = wait_for(q, lambda m: self._from_vehicle(m) and m.param_id == name, deadline)
                     if got is None:
                         break
                     _, echoed = self._store(got[0])
-                    if same_value(value, echoed, param_type):
+                    check_value(name, value, got[0].param_type)  # e.g. 1.5 for an integer: say so now
+                    if same_value(value, echoed, got[0].param_type):
                         return echoed
         if echoed is None:
             raise LinkError(
