@@ -146,9 +146,13 @@ def _load_json(text: str, lines: _Lines) -> None:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise lines.fail(exc.lineno, f"not JSON: {exc.msg}") from None
+    if isinstance(doc, dict) and "params" not in doc:
+        doc = {"params": doc}  # a flat {NAME: value} object
     if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
         raise lines.fail(1, 'expected an object {"params": {NAME: value}, "types": {NAME: type}}')
     types = doc.get("types", {})
+    if not isinstance(types, dict):
+        raise lines.fail(1, '"types" must be an object {NAME: MAV_PARAM_TYPE}')
     for name, value in doc["params"].items():
         lineno = next((n for n, line in enumerate(text.splitlines(), 1) if f'"{name}"' in line), 1)
         if isinstance(value, bool) or not isinstance(value, int | float):

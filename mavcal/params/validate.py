@@ -91,6 +91,17 @@ def _ardupilot_checks(merged: Params, values: Params) -> list[str]:
     return found
 
 
+def _px4_checks(merged: Params, values: Params) -> list[str]:
+    """A CAL slot is used only if its device id matches a sensor (§4.2): a slot with id 0 is ignored."""
+    found = []
+    for sensor in px4.SENSORS:
+        for i in range(px4.MAX_INSTANCES):
+            stem = px4.id_name(sensor, i).removesuffix("_ID")
+            if any(n.startswith(stem + "_") for n in values) and merged.get(px4.id_name(sensor, i), 1) == 0:
+                found.append(f"{px4.id_name(sensor, i)}=0: PX4 ignores this calibration slot (no device id)")
+    return found
+
+
 def validate(flavour: str, values: Params, current: Params | None = None) -> None:
     """Raise ParamError listing every violation in ``values`` (checked against ``current`` if given)."""
     if flavour not in RULES:
@@ -99,7 +110,8 @@ def validate(flavour: str, values: Params, current: Params | None = None) -> Non
     if current is not None:
         found += [f"{n} does not exist on this vehicle" for n in values if n not in current]
     found += _range_violations(flavour, values)
-    if flavour == "ardupilot" and not found:
-        found += _ardupilot_checks({**(current or {}), **values}, values)
+    if not found:
+        checks = _ardupilot_checks if flavour == "ardupilot" else _px4_checks
+        found += checks({**(current or {}), **values}, values)
     if found:
         raise ParamError("refused before sending anything: " + "; ".join(found))

@@ -1,0 +1,224 @@
+"""Safe upload: validate, back up, set and verify, post-steps, reboot and read back; restore on failure.
+
+The order is what keeps a vehicle from ending up half-calibrated: nothing is sent before the values
+pass validation and the full parameter set is on disk (written and fsynced); any failure after the
+first change restores every parameter touched so far from that backup and says so. The same
+:func:`restore` puts a backup back by hand (``mavcal params restore BACKUP --fc ...``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from mavcal.errors import LinkError, MavcalError, ParamError
+from mavcal.params import files
+from mavcal.params.firmware import firmware
+from mavcal.params.validate import validate
+from mavcal.params.values import canonical
+
+MAV_CMD_PREFLIGHT_CALIBRATION = 241
+MAV_RESULT_ACCEPTED = 0
+#: Values a restore never writes back: counters and bookkeeping the firmware keeps itself
+#: (pymavlink mavparm's exclude_load and Mission Planner's skip list, autopilot_facts.md §5.3).
+NOT_RESTORED = {
+    "ARSPD_OFFSET", "CMD_INDEX", "CMD_TOTAL", "FENCE_TOTAL", "FORMAT_VERSION", "GND_ABS_PRESS", "GND_TEMP",
+    "LOG_LASTFILE", "MIS_TOTAL", "SYSID_SW_MREV", "SYS_NUM_RESETS", "WP_TOTAL", "_HASH_CHECK",
+}  # fmt: skip
+NOT_RESTORED_PREFIXES = ("STAT_",)
+
+Progress = Callable[[str, float], None]
+
+
+class Vehicle(Protocol):
+    """What upload needs of mavcal.mavlink_bridge's vehicle."""
+
+    identity: object
+    params: object
+
+    def command_long(self, command: int, *params: float, timeout: float = 3.0) -> int: ...
+
+    def reboot(self, timeout: float = 30.0) -> None: ...
+
+
+@dataclass(frozen=True)
+class UploadReport:
+    backup: Path
+    changed: dict[str, tuple[float, float]]  #: name -> (before, after)
+    rebooted: bool
+    post_steps: tuple[str, ...] = ()
+    notes: tuple[str, ...] = field(default=())
+
+    def summary(self) -> str:
+        lines = [f"backed up to {self.backup}", f"changed {len(self.changed)} parameters"]
+        lines += [f"  {n}: {before:.9g} -> {after:.9g}" for n, (before, after) in self.changed.items()]
+        lines += list(self.post_steps) + (["rebooted and read back"] if self.rebooted else []) + list(self.notes)
+        return "\n".join(lines)
+
+
+def write_backup(folder: Path, values: Mapping[str, float], types: Mapping[str, int], sysid: int, compid: int) -> Path:
+    """Every parameter as a QGroundControl .params file, fsynced with its directory before returning."""
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    path = folder / f"backup-{stamp}.params"
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w") as f:
+        f.write(files.dumps(values, "qgc", dict(types), sysid=sysid, compid=compid))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return path
+
+
+def _differs(current: Mapping[str, float], types: Mapping[str, int], name: str, value: float) -> bool:
+    return canonical(current[name], types.get(name)) != canonical(value, types.get(name))
+
+
+def _post_steps(vehicle: Vehicle, flavour: str, changed: list[str]) -> list[str]:
+    """ArduPilot: force-save accel and compass calibration so the pre-arm checks accept the new values
+    without an onboard calibration (MAV_CMD_PREFLIGHT_CALIBRATION param5=76 / param2=76, §3.5)."""
+    if flavour != "ardupilot":
+        return []
+    done = []
+    for what, prefix, args in (
+        ("accel", "INS_ACC", (0, 0, 0, 0, 76, 0, 0)),
+        ("compass", "COMPASS_", (0, 76, 0, 0, 0, 0, 0)),
+    ):
+        if any(n.startswith(prefix) for n in changed):
+            result = vehicle.command_long(MAV_CMD_PREFLIGHT_CALIBRATION, *args)
+            if result != MAV_RESULT_ACCEPTED:
+                raise ParamError(f"the autopilot refused to save the {what} calibration (MAV_RESULT {result})")
+            done.append(f"saved the {what} calibration (MAV_CMD_PREFLIGHT_CALIBRATION {what} = 76)")
+    return done
+
+
+def _read_back(vehicle: Vehicle, expected: Mapping[str, float]) -> None:
+    types = vehicle.params.types
+    got = (
+        vehicle.params.get_many(sorted(expected))
+        if hasattr(vehicle.params, "get_many")
+        else {n: vehicle.params.get(n) for n in expected}
+    )
+    wrong = [f"{n}={got[n]:.9g} (wanted {v:.9g})" for n, v in expected.items() if _differs(got, types, n, v)]
+    if wrong:
+        raise ParamError("read back after the upload differs: " + ", ".join(wrong))
+
+
+def _notes(flavour: str, merged: Mapping[str, float], changed: list[str]) -> list[str]:
+    if flavour == "ardupilot" and merged.get("INS_GYR_CAL") == 1 and any(n.startswith("INS_GYR") for n in changed):
+        return ["INS_GYR_CAL=1: the autopilot re-learns the gyro offsets at every boot (set 0 to keep these)"]
+    if flavour == "px4" and merged.get("IMU_GYRO_CAL_EN") == 1 and any(n.startswith("CAL_GYRO") for n in changed):
+        return ["IMU_GYRO_CAL_EN=1: PX4 re-learns the gyro offsets while still (set 0 to keep these)"]
+    return []
+
+
+def upload(
+    vehicle: Vehicle,
+    values: Mapping[str, float],
+    session_dir: str | Path,
+    *,
+    on_progress: Progress | None = None,
+    reboot_timeout: float = 60.0,
+    restore_timeout: float = 30.0,
+) -> UploadReport:
+    """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong."""
+    flavour = vehicle.identity.autopilot
+    fw = firmware(flavour)
+    current = vehicle.params.fetch_all()
+    types = dict(vehicle.params.types)
+    validate(flavour, values, current)
+    changes = {n: float(v) for n, v in values.items() if _differs(current, types, n, v)}
+    backup = write_backup(Path(session_dir) / "params", current, types, vehicle.identity.sysid, vehicle.identity.compid)
+    if not changes:
+        return UploadReport(backup, {}, False, notes=("nothing to change: the vehicle already holds these values",))
+    touched: list[str] = []
+    stage = ""
+    try:
+        for name, value in changes.items():
+            touched.append(name)
+            stage = f"at {name}"
+            vehicle.params.set(name, value)
+            if on_progress is not None:
+                on_progress(name, value)
+        stage = "in the post-steps"
+        steps = _post_steps(vehicle, flavour, list(changes))
+        rebooted = any(fw.needs_reboot(n) for n in changes)
+        if rebooted:
+            stage = "in the reboot"
+            vehicle.reboot(timeout=reboot_timeout)
+        stage = "reading back"
+        _read_back(vehicle, changes)
+    except MavcalError as exc:
+        raise _restore_after_failure(vehicle, current, touched, backup, exc, stage, restore_timeout) from exc
+    changed = {n: (current[n], v) for n, v in changes.items()}
+    notes = _notes(flavour, {**current, **changes}, touched)
+    return UploadReport(backup, changed, rebooted, tuple(steps), tuple(notes))
+
+
+def _restore_after_failure(
+    vehicle: Vehicle,
+    current: Mapping[str, float],
+    touched: list[str],
+    backup: Path,
+    exc: MavcalError,
+    where: str,
+    timeout: float,
+) -> ParamError:
+    failed = f"upload failed {where}: {exc}"
+    try:
+        restored = _put_back(vehicle, {n: current[n] for n in touched}, timeout)
+    except MavcalError as again:
+        return ParamError(
+            f"{failed}; restoring failed too ({again}): the vehicle may hold part of the new values. "
+            f"Restore by hand: mavcal params restore {backup} --fc ..."
+        )
+    names = ", ".join(restored) if restored else "nothing needed restoring"
+    return ParamError(f"{failed}; restored {len(restored)} parameters from {backup}: {names}")
+
+
+def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> list[str]:
+    """Set each value, retrying through a link that is down for up to ``timeout`` s; reboot if needed."""
+    fw = firmware(vehicle.identity.autopilot)
+    deadline = time.monotonic() + timeout
+    pending = dict(values)
+    while pending:
+        name, value = next(iter(pending.items()))
+        try:
+            vehicle.params.set(name, value)
+        except LinkError:
+            if time.monotonic() > deadline:
+                raise
+            continue
+        del pending[name]
+    if any(fw.needs_reboot(n) for n in values):
+        vehicle.reboot(timeout=max(timeout, 30.0))
+    _read_back(vehicle, values)
+    return list(values)
+
+
+def restore(vehicle: Vehicle, backup: str | Path | Mapping[str, float], *, timeout: float = 30.0) -> list[str]:
+    """Put a backup (a parameter file, or the values themselves) back: every parameter whose value
+    differs now, counters excepted. Returns the names written; names the vehicle lacks are skipped.
+    """
+    saved = backup if isinstance(backup, Mapping) else files.read(backup).values
+    current = vehicle.params.fetch_all()
+    types = dict(vehicle.params.types)
+    wanted = {
+        n: v
+        for n, v in saved.items()
+        if n in current
+        and n not in NOT_RESTORED
+        and not n.startswith(NOT_RESTORED_PREFIXES)
+        and _differs(current, types, n, v)
+    }
+    return _put_back(vehicle, wanted, timeout) if wanted else []
