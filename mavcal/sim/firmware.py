@@ -1,0 +1,386 @@
+"""The autopilot's own calibration chain and parameter semantics, per flavour (ArduPilot, PX4).
+
+Written from shared/reference/autopilot_facts.md and ardupilot_observed.md, in the sim's own code
+(never mavcal.params). All vectors are SI: m/s², rad/s, gauss; arrays are (N, 3) batches of samples.
+
+ArduPilot (AP_InertialSensor_Backend, AP_Compass_Backend):
+    accel  y = R_board @ (INS_ACCSCAL * (x - INS_ACCOFFS))
+    gyro   y = R_board @ (x - INS_GYROFFS)
+    mag    y = M(DIA, ODI) @ (s * (R_o @ x + COMPASS_OFS))      (mGauss; OFS is ADDED; s = SCALE if in
+           [1/1.5, 1.5] else 1; M skipped if DIA is all zero; R_o = COMPASS_ORIENT if external else R_board)
+PX4 (sensor_calibration):
+    accel  y = R @ (CAL_ACCn_SCALE * (x - CAL_ACCn_OFF))   R = Euler(SENS_BOARD_*_OFF) @ R(SENS_BOARD_ROT)
+    gyro   y = R @ (x - CAL_GYROn_OFF)
+    mag    y = R @ (S @ (x - CAL_MAGn_OFF))                S symmetric from SCALE/ODIAG (gauss)
+    a slot n is used only if CAL_*n_ID equals the sensor's device id, else identity (and board rotation).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from mavcal.sim.parameters import INT8, INT16, INT32, REAL32, ParamDef, ParamStore, clamp_int
+from mavcal.sim.rotations import euler_matrix, rotation_matrix
+from mavcal.sim.truth import Truth
+
+MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
+CAP_MISSION_FLOAT, CAP_PARAM_FLOAT, CAP_MISSION_INT, CAP_COMMAND_INT = 1, 2, 4, 8
+CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET, CAP_MAVLINK2 = 16, 32, 64, 8192
+CAP_COMPASS_CALIBRATION, CAP_PARAM_ENCODE_C_CAST = 4096, 131072
+
+_XYZ = "XYZ"
+
+
+def _vec_defs(prefix: str, default: float, suffix: str = "") -> list[ParamDef]:
+    return [ParamDef(f"{prefix}{a}{suffix}", REAL32, default) for a in _XYZ]
+
+
+class Firmware:
+    """What both flavours share: a parameter store and the hooks the autopilot calls."""
+
+    flavour = ""
+    autopilot = 0
+    capabilities = 0
+    vehicle_name = ""
+    #: messages this flavour can stream (RAW_IMU only exists on ArduPilot)
+    streamable: frozenset[str] = frozenset()
+
+    def __init__(self, truth: Truth, state_dir: Path | None) -> None:
+        self.truth = truth
+        path = None if state_dir is None else state_dir / f"params-{self.flavour}.json"
+        self.params = ParamStore(self.param_defs(truth), path)
+        self.on_boot()
+
+    def param_defs(self, truth: Truth) -> list[ParamDef]:
+        raise NotImplementedError
+
+    def on_boot(self) -> None:
+        """Read the parameters the real firmware reads only at boot."""
+
+    # --- the parameter protocol -------------------------------------------------------------------
+    def wire_value(self, name: str) -> tuple[float, int]:
+        """(param_value, param_type) as PARAM_VALUE carries them."""
+        raise NotImplementedError
+
+    def handle_set(self, name: str, raw4: bytes, ptype: int) -> list[str] | None:
+        """Apply a PARAM_SET; returns the names to echo, or None for no reply at all."""
+        raise NotImplementedError
+
+    # --- the correction chain ---------------------------------------------------------------------
+    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def correct_gyro(self, i: int, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
+        """The mag that SCALED_IMU/SCALED_IMU2 carry."""
+        return corrected
+
+
+class ArduPilot(Firmware):
+    flavour = "ardupilot"
+    autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA
+    capabilities = (
+        CAP_MISSION_FLOAT
+        | CAP_PARAM_FLOAT
+        | CAP_MISSION_INT
+        | CAP_COMMAND_INT
+        | CAP_SET_ATTITUDE_TARGET
+        | CAP_MAVLINK2
+        | CAP_COMPASS_CALIBRATION
+        | CAP_PARAM_ENCODE_C_CAST
+    )
+    vehicle_name = "ArduCopter"
+    streamable = frozenset(
+        {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
+    )
+    #: vector parameters: setting one element echoes X, Y and Z (AP_Param::send_parameter)
+    VECTORS = (
+        "INS_ACCOFFS_", "INS_ACCSCAL_", "INS_ACC2OFFS_", "INS_ACC2SCAL_", "INS_GYROFFS_", "INS_GYR2OFFS_",
+        "COMPASS_OFS_", "COMPASS_DIA_", "COMPASS_ODI_", "COMPASS_MOT_",
+        "COMPASS_OFS2_", "COMPASS_DIA2_", "COMPASS_ODI2_", "COMPASS_MOT2_", "AHRS_TRIM_",
+    )  # fmt: skip
+
+    @staticmethod
+    def imu_names(i: int) -> dict[str, str]:
+        n = "" if i == 0 else str(i + 1)
+        return {
+            "accoffs": f"INS_ACC{n}OFFS_" if n else "INS_ACCOFFS_",
+            "accscal": f"INS_ACC{n}SCAL_" if n else "INS_ACCSCAL_",
+            "gyroffs": f"INS_GYR{n}OFFS_" if n else "INS_GYROFFS_",
+            "acc_id": f"INS_ACC{n}_ID",
+            "gyr_id": f"INS_GYR{n}_ID",
+            "use": f"INS_USE{n}",
+            "acc_caltemp": f"INS_ACC{i + 1}_CALTEMP",
+            "gyr_caltemp": f"INS_GYR{i + 1}_CALTEMP",
+        }
+
+    @staticmethod
+    def compass_names(i: int) -> dict[str, str]:
+        n = "" if i == 0 else str(i + 1)
+        return {
+            "ofs": f"COMPASS_OFS{n}_",
+            "dia": f"COMPASS_DIA{n}_",
+            "odi": f"COMPASS_ODI{n}_",
+            "mot": f"COMPASS_MOT{n}_",
+            "scale": f"COMPASS_SCALE{n}",
+            "orient": f"COMPASS_ORIENT{n}",
+            "external": "COMPASS_EXTERNAL" if i == 0 else f"COMPASS_EXTERN{n}",
+            "dev_id": f"COMPASS_DEV_ID{n}",
+            "use": f"COMPASS_USE{n}",
+        }
+
+    def param_defs(self, truth: Truth) -> list[ParamDef]:
+        d = [
+            ParamDef("FORMAT_VERSION", INT16, 120),
+            ParamDef("SYSID_THISMAV", INT16, 1),
+            ParamDef("AHRS_EKF_TYPE", INT8, 3),
+            ParamDef("AHRS_ORIENTATION", INT8, 0),
+            *_vec_defs("AHRS_TRIM_", 0.0),
+            ParamDef("ARMING_ACCTHRESH", REAL32, 0.75),
+            ParamDef("CUST_ROT_ENABLE", INT8, 0),
+        ]
+        for k in (1, 2):
+            d += [ParamDef(f"CUST_ROT{k}_{a}", REAL32, 0.0) for a in ("ROLL", "PITCH", "YAW")]
+        d += [
+            ParamDef("INS_GYR_CAL", INT8, 1),
+            ParamDef("INS_ACCEL_FILTER", INT16, 20),
+            ParamDef("INS_GYRO_FILTER", INT16, 20),
+        ]
+        for i, imu in enumerate(truth.imu):
+            n = self.imu_names(i)
+            d += [
+                *_vec_defs(n["accoffs"], 0.001),
+                *_vec_defs(n["accscal"], 1.001),
+                *_vec_defs(n["gyroffs"], 0.0),
+                ParamDef(n["acc_id"], INT32, imu.accel_id),
+                ParamDef(n["gyr_id"], INT32, imu.gyro_id),
+                ParamDef(n["use"], INT8, 1),
+                ParamDef(n["acc_caltemp"], REAL32, -300.0),
+                ParamDef(n["gyr_caltemp"], REAL32, -300.0),
+                ParamDef(f"INS_TCAL{i + 1}_ENABLE", INT8, 0),
+            ]
+        d += [
+            ParamDef("COMPASS_ENABLE", INT8, 1),
+            ParamDef("COMPASS_AUTODEC", INT8, 1),
+            ParamDef("COMPASS_DEC", REAL32, 0.0),
+            ParamDef("COMPASS_LEARN", INT8, 0),
+            ParamDef("COMPASS_OFFS_MAX", INT16, 1800),
+            ParamDef("COMPASS_MOTCT", INT8, 0),
+            ParamDef("COMPASS_CAL_FIT", REAL32, 16.0),
+            ParamDef("COMPASS_AUTO_ROT", INT8, 2),
+        ]
+        for i, comp in enumerate(truth.compass):
+            n = self.compass_names(i)
+            d += [
+                *_vec_defs(n["ofs"], 0.0),
+                *_vec_defs(n["dia"], 1.0),
+                *_vec_defs(n["odi"], 0.0),
+                *_vec_defs(n["mot"], 0.0),
+                ParamDef(n["scale"], REAL32, 0.0),
+                ParamDef(n["orient"], INT8, 0),
+                ParamDef(n["external"], INT8, 1 if comp.external else 0),
+                ParamDef(n["dev_id"], INT32, comp.device_id),
+                ParamDef(n["use"], INT8, 1),
+                ParamDef(f"COMPASS_PRIO{i + 1}_ID", INT32, comp.device_id),
+            ]
+        return d
+
+    def on_boot(self) -> None:
+        p = self.params
+        self._custom = {
+            k: euler_matrix(p[f"CUST_ROT{k}_ROLL"], p[f"CUST_ROT{k}_PITCH"], p[f"CUST_ROT{k}_YAW"]) for k in (1, 2)
+        }
+
+    def rotation(self, value: float) -> np.ndarray:
+        """A rotation enum value as a matrix (101/102: the custom rotations as read at boot)."""
+        v = int(value)
+        if v in (101, 102):
+            return self._custom[v - 100]
+        r = rotation_matrix(v)
+        return np.eye(3) if r is None else r  # AP flags a bad rotation and leaves the vector alone
+
+    @property
+    def board(self) -> np.ndarray:
+        return self.rotation(self.params["AHRS_ORIENTATION"])
+
+    # wire encoding: C-cast floats, the type code says how to read them
+    def wire_value(self, name: str) -> tuple[float, int]:
+        return float(self.params[name]), self.params.definition(name).type
+
+    def handle_set(self, name: str, raw4: bytes, ptype: int) -> list[str] | None:
+        if name not in self.params:
+            return None  # unknown names are silently ignored
+        value = struct.unpack("<f", raw4)[0]
+        if not math.isfinite(value):
+            return None
+        d = self.params.definition(name)
+        if d.type == REAL32:
+            self.params.set(name, value)
+        else:  # AP_Param::set_float: +/-0.01 rounding, clamp to the type, C cast
+            v = value + (0.01 if value >= 0 else -0.01)
+            self.params.set(name, clamp_int(v, d.type))
+        for prefix in self.VECTORS:
+            if name.startswith(prefix) and name[len(prefix) :] in _XYZ:
+                return [f"{prefix}{a}" for a in _XYZ]
+        return [name]
+
+    # the correction chain
+    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+        n = self.imu_names(i)
+        offs = np.asarray(self.params.vec(n["accoffs"]))
+        scal = np.asarray(self.params.vec(n["accscal"]))
+        return ((x - offs) * scal) @ self.board.T
+
+    def correct_gyro(self, i: int, x: np.ndarray, *, calibrating: bool = False) -> np.ndarray:
+        n = self.imu_names(i)
+        offs = 0.0 if calibrating else np.asarray(self.params.vec(n["gyroffs"]))
+        return (x - offs) @ self.board.T
+
+    def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
+        n = self.compass_names(i)
+        p = self.params
+        r = self.rotation(p[n["orient"]]) if p[n["external"]] else self.board
+        mg = x * 1000.0 @ r.T + np.asarray(p.vec(n["ofs"]))
+        s = p[n["scale"]]
+        if 1 / 1.5 <= s <= 1.5:
+            mg = mg * s
+        dia, odi = p.vec(n["dia"]), p.vec(n["odi"])
+        if any(dia):
+            m = np.array([[dia[0], odi[0], odi[1]], [odi[0], dia[1], odi[2]], [odi[1], odi[2], dia[2]]])
+            mg = mg @ m.T
+        return mg / 1000.0
+
+
+class Px4(Firmware):
+    flavour = "px4"
+    autopilot = MAV_AUTOPILOT_PX4
+    capabilities = (
+        CAP_MISSION_FLOAT
+        | CAP_PARAM_FLOAT
+        | CAP_MISSION_INT
+        | CAP_COMMAND_INT
+        | CAP_PARAM_ENCODE_BYTEWISE
+        | CAP_FTP
+        | CAP_SET_ATTITUDE_TARGET
+        | CAP_MAVLINK2
+    )
+    vehicle_name = "PX4"
+    streamable = frozenset(
+        {"SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
+    )
+    SLOTS = 4
+
+    def param_defs(self, truth: Truth) -> list[ParamDef]:
+        d = [
+            ParamDef("MAV_SYS_ID", INT32, 1),
+            ParamDef("SYS_AUTOSTART", INT32, 4001),
+            ParamDef("SENS_BOARD_ROT", INT32, 0),
+            ParamDef("SENS_BOARD_X_OFF", REAL32, 0.0),
+            ParamDef("SENS_BOARD_Y_OFF", REAL32, 0.0),
+            ParamDef("SENS_BOARD_Z_OFF", REAL32, 0.0),
+        ]
+        for kind in ("ACC", "GYRO", "MAG"):
+            ids = (
+                [imu.accel_id for imu in truth.imu]
+                if kind == "ACC"
+                else [imu.gyro_id for imu in truth.imu]
+                if kind == "GYRO"
+                else [c.device_id for c in truth.compass]
+            )
+            for n in range(self.SLOTS):
+                base = f"CAL_{kind}{n}_"
+                dev = ids[n] if n < len(ids) else 0
+                rot = -1
+                if kind == "MAG" and n < len(truth.compass) and truth.compass[n].external:
+                    rot = 0
+                d += [
+                    ParamDef(base + "ID", INT32, dev),
+                    ParamDef(base + "PRIO", INT32, 50 if dev else -1),
+                    ParamDef(base + "ROT", INT32, rot),
+                    *_vec_defs(base, 0.0, "OFF"),
+                ]
+                if kind != "GYRO":
+                    d += _vec_defs(base, 1.0, "SCALE")
+                if kind == "MAG":
+                    d += _vec_defs(base, 0.0, "ODIAG") + _vec_defs(base, 0.0, "COMP")
+        return d
+
+    def wire_value(self, name: str) -> tuple[float, int]:
+        d = self.params.definition(name)
+        v = self.params[name]
+        if d.type == REAL32:
+            return float(v), REAL32
+        return struct.unpack("<f", struct.pack("<i", int(v)))[0], d.type  # bytewise
+
+    def handle_set(self, name: str, raw4: bytes, ptype: int) -> list[str] | None:
+        if name not in self.params:
+            return None
+        d = self.params.definition(name)
+        if ptype != d.type:
+            return None  # PX4 prints an error on its console and sends nothing
+        if d.type == REAL32:
+            value = struct.unpack("<f", raw4)[0]
+            if not math.isfinite(value):
+                return None
+            self.params.set(name, value)
+        else:
+            self.params.set(name, struct.unpack("<i", raw4)[0])
+        return [name]
+
+    def _level(self) -> np.ndarray:
+        p = self.params
+        return euler_matrix(p["SENS_BOARD_X_OFF"], p["SENS_BOARD_Y_OFF"], p["SENS_BOARD_Z_OFF"])
+
+    def _rot(self, value: float) -> np.ndarray:
+        r = rotation_matrix(int(value))
+        return np.eye(3) if r is None else r
+
+    def _slot(self, kind: str, device_id: int) -> str | None:
+        for n in range(self.SLOTS):
+            if device_id and self.params[f"CAL_{kind}{n}_ID"] == device_id:
+                return f"CAL_{kind}{n}_"
+        return None
+
+    def _board(self) -> np.ndarray:
+        return self._level() @ self._rot(self.params["SENS_BOARD_ROT"])
+
+    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+        slot = self._slot("ACC", self.truth.imu[i].accel_id)
+        if slot is None:
+            return x @ self._board().T
+        off = np.asarray(self.params.vec(slot, "OFF"))
+        scale = np.asarray(self.params.vec(slot, "SCALE"))
+        return ((x - off) * scale) @ self._board().T
+
+    def correct_gyro(self, i: int, x: np.ndarray, *, calibrating: bool = False) -> np.ndarray:
+        slot = self._slot("GYRO", self.truth.imu[i].gyro_id)
+        off = 0.0 if slot is None else np.asarray(self.params.vec(slot, "OFF"))
+        return (x - off) @ self._board().T
+
+    def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
+        slot = self._slot("MAG", self.truth.compass[i].device_id)
+        if slot is None:
+            return x @ self._board().T
+        p = self.params
+        rot = p[slot + "ROT"]  # -1: internal, rotated with the board
+        r = self._level() @ self._rot(rot) if rot >= 0 else self._board()
+        sx, sy, sz = p.vec(slot, "SCALE")
+        ox, oy, oz = p.vec(slot, "ODIAG")
+        s = np.array([[sx, ox, oy], [ox, sy, oz], [oy, oz, sz]])
+        off = np.asarray(p.vec(slot, "OFF"))
+        return (x - off) @ s.T @ r.T
+
+    def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
+        return raw  # PX4's SCALED_IMUn mag is the driver's sensor_mag, uncalibrated
+
+
+FLAVOURS: dict[str, type[Firmware]] = {"ardupilot": ArduPilot, "px4": Px4}

@@ -1,0 +1,78 @@
+"""The main program of `mavcal sim`: one process, one clock, one plate, two real interfaces.
+
+The rig emulator (serial pty, its own thread) moves the plate; the virtual autopilot samples it on
+the same simulated clock and talks MAVLink on UDP. The main thread paces the autopilot: each host
+tick it runs the firmware up to the clock's now and sends everything due in one batch.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from mavcal.errors import InputError
+from mavcal.sim.clock import SimClock
+from mavcal.sim.truth import Truth
+
+HOST_TICK = 0.004  #: s of host time between firmware batches (the link wakes it earlier)
+
+
+def load_truth(path: str | None, seed: int | None) -> Truth:
+    return Truth.load(path) if path else Truth.default(seed)
+
+
+def run(
+    *,
+    truth: Truth,
+    speedup: float,
+    mavlink: str,
+    serial_link: str | None,
+    flavour: str,
+    seed: int | None,
+    state_dir: str | None,
+) -> int:
+    from mavcal.sim.autopilot import Autopilot
+    from mavcal.sim.firmware import FLAVOURS
+    from mavcal.sim.link import UdpLink
+    from mavcal.sim.rig_emulator import RigEmulator
+    from mavcal.sim.rig_truth import RigTruth
+
+    if not speedup > 0:
+        raise InputError(f"--speedup must be positive, got {speedup}")
+    state = None
+    if state_dir is not None:
+        state = Path(state_dir)
+        try:
+            state.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--state-dir {state_dir}: {exc.strerror}") from None
+    rng = np.random.default_rng(truth.seed if seed is None else seed)
+    try:
+        rig_truth = RigTruth.from_dict(truth.rig)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise InputError(f"truth: [rig]: {exc}") from None
+    clock = SimClock(speedup)
+    link = UdpLink(mavlink, truth.link, rng)
+    rig = RigEmulator(clock, rig_truth, serial_link)
+    autopilot = Autopilot(truth, FLAVOURS[flavour](truth, state), rig.plate, link, rng)
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    rig.start()
+    try:
+        print(f"serial={rig.serial_path}", flush=True)
+        print(f"mavlink={mavlink}", flush=True)
+        print("ready", flush=True)
+        while not stop.is_set():
+            autopilot.step(clock.now())
+            link.wait(HOST_TICK)
+    finally:
+        rig.stop()
+        link.close()
+    print("mavcal sim: stopped", file=sys.stderr)
+    return 0
