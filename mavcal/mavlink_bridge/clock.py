@@ -8,7 +8,10 @@ crystal's error); ``drift = rate - 1``. Two kinds of evidence:
   closest to them on average (the lower convex hull's edge at the mean t_fc, the classic envelope
   estimate for one-way delays) gives rate and the minimum-delay offset;
 * TIMESYNC round trips: the FC's stamp belongs to the midpoint of a round trip, which fixes the offset
-  without assuming a zero minimum delay; the shortest round trips are the least disturbed.
+  without assuming a zero minimum delay; the shortest round trips are the least disturbed. With
+  enough of them they decide the rate too: the FC answers TIMESYNC with its clock *now*, while a
+  sample's stamp may be older than its sending (a busy firmware or simulator sends late), so the
+  stream alone can mistake a growing send lag for clock drift.
 
 ``latency`` is the mean one-way delay of the samples after the mapping (with TIMESYNC), or their mean
 delay above the envelope (without it, a lower bound).
@@ -22,13 +25,15 @@ import numpy as np
 
 from mavcal.errors import LinkError
 
+MIN_SYNC_FOR_RATE = 8  #: TIMESYNC round trips (of the shorter half) that also decide the rate
+
 
 @dataclass(frozen=True)
 class ClockMap:
     offset: float  #: FC time (s) at host monotonic time 0
     rate: float  #: FC seconds per host second
     latency: float  #: mean delay (host s) from the FC stamping a sample to the host receiving it
-    source: str  #: "timesync+stream" or "stream"
+    source: str  #: "timesync" (rate and offset), "timesync+stream" (offset only) or "stream"
     samples: int  #: how many stream samples the fit used
 
     @property
@@ -63,14 +68,17 @@ def fit_clock(
     rate = 1.0 / slope
     delay = y - (intercept + slope * x)
     source = "stream"
-    if sync_fc is not None and len(sync_fc) > 0:
+    if sync_fc is not None and len(sync_fc) >= 3:
         rtt = np.asarray(sync_rtt, dtype=float)
         best = rtt <= np.quantile(rtt, 0.5)
         host_at = np.asarray(sync_host_mid, dtype=float)[best] - y0
         fc_at = np.asarray(sync_fc, dtype=float)[best] - x0
-        intercept = float(np.mean(host_at - slope * fc_at))
+        if len(fc_at) >= MIN_SYNC_FOR_RATE and np.ptp(fc_at) > 0:
+            slope, intercept = np.polyfit(fc_at, host_at, 1)
+            rate, source = 1.0 / slope, "timesync"
+        else:
+            intercept, source = float(np.mean(host_at - slope * fc_at)), "timesync+stream"
         delay = y - (intercept + slope * x)
-        source = "timesync+stream"
     offset = x0 - rate * (y0 + intercept)
     return ClockMap(
         offset=float(offset), rate=float(rate), latency=float(np.mean(delay)), source=source, samples=len(x)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -36,6 +37,7 @@ class Link:
             )
         except (OSError, ValueError) as exc:
             raise LinkError(f"cannot open {endpoint.text}: {exc}") from exc
+        _enlarge_receive_buffer(self.conn)
         self._send_lock = threading.Lock()
         self._subs_lock = threading.Lock()
         self._subs: dict[str, list[queue.Queue]] = {}
@@ -104,7 +106,10 @@ class Link:
                 continue
             now = time.monotonic()
             for tick in self._ticks:
-                tick(now)
+                try:
+                    tick(now)
+                except Exception:  # a tick's bug (or a failed send) must not stop the link
+                    log.exception("tick failed")
             if msg is None:
                 self.conn.select(0.02)
                 continue
@@ -128,6 +133,14 @@ class Link:
         self._thread.join(timeout=2.0)
         with contextlib.suppress(OSError):
             self.conn.close()
+
+
+def _enlarge_receive_buffer(conn, size: int = 4 << 20) -> None:
+    """Bursts of small datagrams overflow the default UDP buffer (~200 kB holds only ~300 of them)."""
+    sock = getattr(conn, "port", None)
+    if isinstance(sock, socket.socket):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
 
 
 def wait_for(q: queue.Queue, match: Callable[[object], bool], deadline: float) -> tuple[object, float] | None:

@@ -23,7 +23,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 #: the legacy REQUEST_DATA_STREAM group carrying a message, where one does (ArduPilot's grouping)
 DATA_STREAM_OF = {"RAW_IMU": 1, "SCALED_IMU2": 1, "SCALED_IMU3": 1, "ATTITUDE": 10}
 _RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress"}
-TIMESYNC_PERIOD_S = 0.5  #: host seconds between our TIMESYNC requests
+TIMESYNC_PERIOD_S = 0.2  #: host seconds between our TIMESYNC requests
 SHORTFALL = 0.9  #: an achieved rate below this fraction of the request is reported
 
 
@@ -86,7 +86,7 @@ class Recorder:
     def _on_timesync(self, msg, t_host: float) -> None:
         link = self._vehicle.link
         if msg.tc1 == 0:  # the vehicle asks us: answer as a ground station does
-            link.send(link.mav.timesync_encode(time.monotonic_ns(), msg.ts1, *self._vehicle.target))
+            link.send(link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
         elif msg.ts1 in self._pending_sync:
             self._pending_sync.discard(msg.ts1)
             sent = msg.ts1 * 1e-9
@@ -101,7 +101,7 @@ class Recorder:
             self._pending_sync = set(sorted(self._pending_sync)[-50:])
         self._pending_sync.add(ts1)
         link = self._vehicle.link
-        link.send(link.mav.timesync_encode(0, ts1, *self._vehicle.target))
+        link.send(link.mav.timesync_encode(0, ts1))
 
     # -- stream requests -------------------------------------------------------------------
     def request_streams(self) -> None:

@@ -44,7 +44,7 @@ def test_timesync_round_trips_fix_the_offset_and_measure_the_latency():
     clock = fit_clock(t_fc, t_host, mid, OFFSET + RATE * mid, rtt)
     assert clock.fc_to_host(OFFSET + RATE * 110.0) == pytest.approx(110.0, abs=1e-3)
     assert clock.latency == pytest.approx(LATENCY + 0.0015, abs=6e-4)  # mean delay incl. jitter
-    assert clock.source == "timesync+stream"
+    assert clock.source == "timesync"
 
 
 def test_many_samples_are_thinned_without_losing_precision():
