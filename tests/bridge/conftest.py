@@ -1,0 +1,43 @@
+"""Benches for the bridge's tests: the virtual autopilot over UDP on 127.0.0.1, one per module and flavour."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from tests.simbench import run_bench
+
+SPEEDUP = 2.0  #: enough to save time, little enough for a loaded 2-core machine to keep up
+
+IDS = {"imus": [2753028, 2818564], "compasses": [97539, 590114]}
+
+
+def truth_text(*, firmware: str = "4.6.2", link: str = "", fc: str = "") -> str:
+    """A truth file with known identity and, optionally, link faults (schema: mavcal/sim/truth.py)."""
+    imus = "".join(f"[[imu]]\naccel_id = {i}\ngyro_id = {i + 1}\n\n" for i in IDS["imus"])
+    compasses = "".join(f"[[compass]]\ndevice_id = {c}\n\n" for c in IDS["compasses"])
+    return (
+        f'{imus}{compasses}[fc]\nuid = "0x0123456789abcdef"\nfirmware = "{firmware}"\nboard_version = 140\n'
+        f"vendor_id = 4617\nproduct_id = 140\nboot_delay = 0.5\n{fc}\n[link]\n{link}\n"
+    )
+
+
+@pytest.fixture(scope="module")
+def bench_factory(tmp_path_factory):
+    """Start a bench with a given truth and flavour; each is stopped when the module ends."""
+    stack = []
+
+    def start(flavour: str = "ardupilot", *, speedup: float = SPEEDUP, **truth) -> object:
+        path = tmp_path_factory.mktemp("truth") / "truth.toml"
+        path.write_text(truth_text(firmware="1.15.2" if flavour == "px4" else "4.6.2", **truth))
+        launched = time.monotonic()
+        cm = run_bench(truth=path, speedup=speedup, flavour=flavour)
+        bench = cm.__enter__()
+        bench.launched, bench.ready = launched, time.monotonic()
+        stack.append(cm)
+        return bench
+
+    yield start
+    for cm in reversed(stack):
+        cm.__exit__(None, None, None)

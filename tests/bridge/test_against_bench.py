@@ -1,0 +1,168 @@
+"""The bridge against the virtual autopilot, through real UDP ports (ArduPilot and PX4 flavours)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from mavcal.errors import InputError, LinkError
+from mavcal.mavlink_bridge import connect, replay
+from mavcal.mavlink_bridge._mav import mavutil
+from tests.bridge.conftest import IDS, SPEEDUP
+from tests.simbench import free_udp_port
+
+
+@pytest.fixture(scope="module")
+def ap(bench_factory):
+    return bench_factory("ardupilot")
+
+
+@pytest.fixture(scope="module")
+def px4(bench_factory):
+    return bench_factory("px4")
+
+
+def _wait(predicate, host_timeout: float) -> bool:
+    deadline = time.monotonic() + host_timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.mark.parametrize(
+    ("flavour", "firmware", "encoding"), [("ardupilot", "4.6.2", "c_cast"), ("px4", "1.15.2", "bytewise")]
+)
+def test_connect_and_identify(request, flavour, firmware, encoding):
+    bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
+    with connect(bench.fc, timeout=10) as vehicle:
+        ident = vehicle.identity
+    assert ident.autopilot == flavour and ident.vehicle_type == "quadrotor"
+    assert ident.firmware_version == firmware and ident.uid == 0x0123456789ABCDEF
+    assert ident.board == "board_version=140 usb=1209:008c"
+    assert ident.param_encoding == encoding
+    assert ident.imus == IDS["imus"] and ident.compasses == IDS["compasses"]
+    assert ident.to_dict()["sysid"] == 1
+
+
+def test_autopilot_is_picked_among_other_senders_and_sysid_chooses(ap):
+    stop = threading.Event()
+
+    def others() -> None:  # a ground station and a gimbal on the same port, as on a real network
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=255, source_component=190)
+        gimbal = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=1, source_component=154)
+        while not stop.is_set():
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            gimbal.mav.heartbeat_send(26, 8, 0, 0, 0)  # MAV_TYPE_GIMBAL
+            time.sleep(0.02)
+        gcs.close()
+        gimbal.close()
+
+    thread = threading.Thread(target=others, daemon=True)
+    thread.start()
+    try:
+        with connect(ap.fc, timeout=10) as vehicle:
+            assert vehicle.target == (1, 1) and vehicle.autopilot == "ardupilot"
+        with pytest.raises(LinkError, match=r"sysid 7 .*heard only .*255/190 type 6"):
+            connect(ap.fc, sysid=7, timeout=1.0)
+    finally:
+        stop.set()
+        thread.join()
+
+
+def test_no_heartbeat_is_a_quick_link_error():
+    start = time.monotonic()
+    with pytest.raises(LinkError, match=r"no heartbeat .*udpin:127.0.0.1"):
+        connect(f"udpin:127.0.0.1:{free_udp_port()}", timeout=0.5)
+    assert time.monotonic() - start < 2.0
+
+
+def test_bad_connection_string_and_backend_are_input_errors():
+    with pytest.raises(InputError, match="not understood"):
+        connect("carrier-pigeon")
+    with pytest.raises(InputError, match="backend"):
+        connect("udp:14550", backend="grpc")
+
+
+def test_record_10_simulated_seconds_at_200_hz_without_loss(ap, tmp_path):
+    tlog = tmp_path / "session.tlog"
+    with connect(ap.fc) as vehicle:
+        seen: list = []
+
+        def tap(msg, t_host):
+            seen.append(msg)
+
+        vehicle.link.add_listener(tap)
+        rec = vehicle.record({"HIGHRES_IMU": 200, "RAW_IMU": 200, "ATTITUDE": 50}, tlog=tlog)
+        first = rec.count("acc")
+        assert _wait(lambda: rec.count("acc") >= first + 2000 and rec.count("acc", 0) > 0, 10.0 / SPEEDUP + 15)
+        rec.stop()
+        vehicle.link.remove_listener(tap)
+        report = {s.message: s for s in rec.rate_report()}
+        assert all(s.ok for s in report.values()), [str(s) for s in report.values()]
+        assert report["HIGHRES_IMU"].achieved_hz == pytest.approx(200, rel=0.02)
+        acc = rec.series("acc")
+        assert acc.source == "HIGHRES_IMU" and acc.quantum == 0
+        assert np.ptp(acc.t_fc) >= 10.0 - 0.01
+        assert abs(np.linalg.norm(acc.xyz, axis=1).mean() - 9.8) < 0.3  # resting on the rig: 1 g
+        raw = rec.series("acc", source="RAW_IMU")
+        assert raw.quantum > 0 and len(raw) >= 1900
+        assert rec.lost() == {"link": 0, "HIGHRES_IMU": 0, "RAW_IMU": 0, "ATTITUDE": 0}
+        t_fc, t_host, euler = rec.attitude()
+        assert euler.shape == (len(t_fc), 3) and len(t_fc) > 400
+
+    # the .tlog holds exactly the vehicle's messages the link received while recording, in order
+    log = mavutil.mavlink_connection(str(tlog))
+    logged = []
+    while (msg := log.recv_msg()) is not None:
+        logged.append(msg)
+    assert len(logged) == rec.tlog_packets > 4000
+    live = [m.get_msgbuf() for m in seen]
+    start = live.index(logged[0].get_msgbuf())
+    assert [m.get_msgbuf() for m in logged] == live[start : start + len(logged)]
+    assert [m.to_dict() for m in logged[:50]] == [m.to_dict() for m in seen[start : start + 50]]
+    again = replay(tlog)
+    np.testing.assert_array_equal(again.series("acc").xyz, acc.xyz)
+    np.testing.assert_array_equal(again.series("acc").t_fc, acc.t_fc)
+
+
+@pytest.mark.parametrize(
+    ("flavour", "float_name", "int_name", "int_value"),
+    [("ardupilot", "INS_ACCOFFS_X", "INS_ACC_ID", 65535), ("px4", "CAL_ACC0_XOFF", "SENS_BOARD_ROT", 6)],
+)
+def test_set_and_verify_float_and_integer_parameters(request, flavour, float_name, int_name, int_value):
+    bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
+    with connect(bench.fc) as vehicle:
+        params = vehicle.params
+        assert params.set(float_name, 0.1234) == pytest.approx(0.1234, rel=1e-7)
+        assert params.set(int_name, int_value) == int_value
+        before = params.fetch_all()
+        assert before[float_name] == float(np.float32(0.1234)) and before[int_name] == int_value
+        assert params.types[int_name] in (2, 4, 6) and params.types[float_name] == 9
+    with connect(bench.fc) as fresh:  # read back by a new client: the vehicle stored the value right
+        assert fresh.params.get(int_name) == int_value
+        fresh.params.set_many({float_name: 0.0, int_name: 0})
+        assert fresh.params.get(float_name) == 0.0
+
+
+def test_integer_parameter_refuses_a_fraction(ap):
+    with connect(ap.fc) as vehicle, pytest.raises(InputError, match="INS_ACC_ID is an integer"):
+        vehicle.params.set("INS_ACC_ID", 1.5)
+
+
+@pytest.mark.parametrize(("flavour", "known"), [("ardupilot", "INS_ACCOFFS_Y"), ("px4", "CAL_ACC0_YOFF")])
+def test_a_set_never_echoed_fails_after_the_retries(request, flavour, known):
+    bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
+    with connect(bench.fc) as vehicle:
+        vehicle.params.timeout = 0.5
+        start = time.monotonic()
+        with pytest.raises(LinkError, match=r"NO_SUCH_PARAM.* 5 PARAM_"):
+            vehicle.params.set("NO_SUCH_PARAM", 1.0)
+        assert 2.4 < time.monotonic() - start < 5.0
+        with pytest.raises(LinkError, match=f"set_many stopped at NO_SUCH_PARAM.*already set: {known}"):
+            vehicle.params.set_many({known: 0.01, "NO_SUCH_PARAM": 1.0, "NEVER_REACHED": 2.0})
+        assert vehicle.params.get(known) == pytest.approx(0.01)
