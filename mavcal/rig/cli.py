@@ -1,9 +1,125 @@
-"""Subcommands of this room; handlers import their heavy modules lazily so `mavcal --help` stays quick."""
+"""Subcommands of this room; handlers import their heavy modules lazily so `mavcal --help` stays quick.
+
+mavcal rig check [--rig PORT | --rig-config FILE]   ping, read, print joint angles, a small test motion
+mavcal rig zero --rig-config FILE                   record the present pose as zero in the config
+mavcal plan show NAME|FILE [--rig-config FILE]      the plan's segments and the rig time it needs
+"""
 
 from __future__ import annotations
 
 import argparse
 
+#: Size of the test motion of `mavcal rig check`, deg per joint.
+CHECK_MOTION_DEG = 5.0
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this room's subcommands (each sets ``func(args) -> int``)."""
+    rig = sub.add_parser("rig", help="the gimbal rig: check the servos, set the zero")
+    rig_sub = rig.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
+    check = rig_sub.add_parser("check", help="ping the servos, print the joint angles, move each joint a little")
+    _rig_options(check)
+    check.add_argument("--no-motion", action="store_true", help="only ping and read, do not move")
+    check.set_defaults(func=_check)
+    zero = rig_sub.add_parser("zero", help="record the present pose (torque off, set by hand) as zero")
+    zero.add_argument("--rig-config", required=True, metavar="FILE", help="rig config TOML to update")
+    zero.add_argument("--rig", metavar="PORT", help="serial port (overrides the config's bus.port)")
+    zero.set_defaults(func=_zero)
+
+    plan = sub.add_parser("plan", help="motion plans")
+    plan_sub = plan.add_subparsers(dest="plan_command", metavar="ACTION", required=True)
+    show = plan_sub.add_parser("show", help="print a plan's segments and the rig time it needs")
+    show.add_argument("plan", metavar="NAME|FILE", help="paper, fast, verify or a plan TOML file")
+    show.add_argument("--rig-config", metavar="FILE", help="rig config for the servo profiles (default: defaults)")
+    show.add_argument("--imu-rate", type=float, default=100.0, metavar="HZ", help="FC samples per second (100)")
+    show.set_defaults(func=_show)
+
+
+def _rig_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", metavar="PORT", help="serial port of the servo bus (with default settings)")
+    p.add_argument("--rig-config", metavar="FILE", help="rig config TOML")
+
+
+def _config(args: argparse.Namespace):
+    from mavcal.errors import InputError
+    from mavcal.rig import config
+
+    cfg = config.load(args.rig_config) if args.rig_config else config.RigConfig()
+    if args.rig:
+        cfg = cfg.with_port(args.rig)
+    elif not args.rig_config:
+        raise InputError("give the servo bus with --rig PORT or --rig-config FILE")
+    return cfg
+
+
+def _angles(joints) -> str:
+    import numpy as np
+
+    r, p, y = np.rad2deg(joints)
+    return f"roll {r:8.3f}  pitch {p:8.3f}  yaw {y:8.3f} deg"
+
+
+def _check(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from mavcal.rig.config import AXES
+    from mavcal.rig.runner import Rig
+
+    cfg = _config(args)
+    rig = Rig(cfg)
+    rig.open()
+    try:
+        print(f"servos on {cfg.port} at {cfg.baud} baud: " + ", ".join(f"{a} ID {cfg.joints[a].id}" for a in AXES))
+        start = rig.present()
+        print(f"present: {_angles(start)}")
+        if not args.no_motion:
+            lo, hi = cfg.limits_rad()
+            for k, axis in enumerate(AXES):
+                step = np.deg2rad(CHECK_MOTION_DEG) * (1 if start[k] + np.deg2rad(CHECK_MOTION_DEG) <= hi[k] else -1)
+                target = start.copy()
+                target[k] = np.clip(start[k] + step, lo[k], hi[k])
+                reached = rig.move_to(target)
+                error = np.rad2deg(reached[k] - target[k])
+                print(f"moved {axis:5s} {np.rad2deg(step):+.1f} deg: {_angles(reached)}  (off by {error:+.3f} deg)")
+                rig.move_to(start)
+    finally:
+        rig.close(park=False)
+    print("rig check passed; torque is off")
+    return 0
+
+
+def _zero(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from mavcal.rig import config
+    from mavcal.rig.config import AXES
+    from mavcal.rig.driver import ServoBus
+
+    cfg = config.load(args.rig_config)
+    if args.rig:
+        cfg = cfg.with_port(args.rig)
+    bus = ServoBus(cfg.port, cfg.baud, {a: cfg.joints[a].id for a in AXES})
+    bus.open()
+    try:
+        bus.check()
+        steps = bus.read_status().position
+    finally:
+        bus.close()
+    joints = {a: replace(cfg.joints[a], zero=int(s)) for a, s in zip(AXES, steps, strict=True)}
+    config.save(replace(cfg, joints=joints), args.rig_config)
+    print(
+        f"zero recorded in {args.rig_config}: " + ", ".join(f"{a} {int(s)}" for a, s in zip(AXES, steps, strict=True))
+    )
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from mavcal.rig import config, plans
+
+    plan = plans.resolve(args.plan)
+    cfg = config.load(args.rig_config) if args.rig_config else config.RigConfig()
+    for i, seg in enumerate(plan.segments):
+        print(f"{i:4d}  {plans.describe(seg)}")
+    seconds = plans.rig_time(plan, cfg, args.imu_rate)
+    print(f"plan {plan.name}: {len(plan.segments)} segments, rig time {seconds:.1f} s ({seconds / 60:.1f} min)")
+    return 0

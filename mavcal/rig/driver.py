@@ -12,6 +12,7 @@ All values in and out are in servo units (steps, velocity units); :mod:`mavcal.r
 
 from __future__ import annotations
 
+import termios
 from dataclasses import dataclass
 
 import dynamixel_sdk as dxl
@@ -23,6 +24,7 @@ from mavcal.errors import RigError
 MODEL_XL330_M288 = 1200
 
 # Control table of the XL330-M288-T (ROBOTIS e-manual).
+ADDR_RETURN_DELAY = 9
 ADDR_DRIVE_MODE = 10
 ADDR_OPERATING_MODE = 11
 ADDR_VELOCITY_LIMIT = 44
@@ -111,8 +113,8 @@ class ServoBus:
         port: str,
         baud: int,
         ids: dict[str, int],
-        retries: int = 3,
-        reply_margin_ms: float = 50.0,
+        retries: int = 5,
+        reply_margin_ms: float = 80.0,
         read_block_s: float = 0.005,
     ) -> None:
         self.port_name = port
@@ -139,7 +141,7 @@ class ServoBus:
         if self._port.is_open:
             try:
                 self._port.closePort()
-            except (OSError, serial.SerialException):
+            except (OSError, termios.error, serial.SerialException):
                 pass
 
     # -- identification ---------------------------------------------------------------------------
@@ -193,9 +195,10 @@ class ServoBus:
 
     # -- configuration ----------------------------------------------------------------------------
     def configure(self, profile_velocity: list[int], profile_acceleration: list[int]) -> None:
-        """Torque off, extended position mode, velocity-based profile, limits, profiles; torque stays off."""
+        """Torque off, no return delay, extended position mode, velocity-based profile, limits, profiles."""
         self.set_torque(False)
         for name, dxl_id in zip(self.names, self.ids, strict=True):
+            self._write(name, dxl_id, ADDR_RETURN_DELAY, 1, 0)  # 500 us less per status packet: 50 Hz at 57600
             self._write(name, dxl_id, ADDR_OPERATING_MODE, 1, EXTENDED_POSITION_MODE)
             self._write(name, dxl_id, ADDR_DRIVE_MODE, 1, DRIVE_MODE_VELOCITY_PROFILE)
             self._write(name, dxl_id, ADDR_VELOCITY_LIMIT, 4, VELOCITY_LIMIT_UNITS)
@@ -308,7 +311,7 @@ class ServoBus:
         self._port.is_using = False  # an earlier transaction interrupted by Ctrl-C leaves it set
         try:
             return transaction()
-        except (OSError, serial.SerialException) as exc:
+        except (OSError, termios.error, serial.SerialException) as exc:
             raise RigError(f"lost the servo bus {self.port_name}: {exc}") from exc
         finally:
             self._port.is_using = False

@@ -45,7 +45,7 @@ SWEEP_LOOKAHEAD_POLLS = 2.0
 class Rig:
     """The gimbal rig as a context manager: ``with Rig(config) as rig: log = rig.run(plan)``."""
 
-    def __init__(self, config: RigConfig, imu_rate_hz: float = NOMINAL_IMU_RATE_HZ, retries: int = 3) -> None:
+    def __init__(self, config: RigConfig, imu_rate_hz: float = NOMINAL_IMU_RATE_HZ, retries: int = 5) -> None:
         self.config = config
         self.imu_rate_hz = imu_rate_hz
         self.bus = ServoBus(config.port, config.baud, {a: config.joints[a].id for a in AXES}, retries=retries)
@@ -60,7 +60,7 @@ class Rig:
         self._segment = -1
         self._last_tick: int | None = None
         self._servo_ms = 0.0  #: servo clock, ms since open (unwrapped Realtime Tick)
-        self._last_poll = 0.0
+        self._next_poll = 0.0  #: host time of the next paced poll
         self._last_status: Status | None = None
         self._progress: Callable[[dict], None] | None = None
         self._plan_len = 0
@@ -146,6 +146,7 @@ class Rig:
             self._goto(target)
             self._wait_still(self._move_seconds(target))
             self._segment = i
+            self._relabel_last(i)  # the sample that found the pose reached starts the hold
             self._hold(seg.samples, fc_samples)
         elif isinstance(seg, Rotation):
             j = AXES.index(seg.axis)
@@ -257,12 +258,13 @@ class Rig:
         return status
 
     def _poll(self) -> Status:
-        """One paced status read at the configured poll rate, logged when a plan runs."""
-        period = 1.0 / self.config.poll_rate_hz
-        wait = self._last_poll + period - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
-        self._last_poll = time.monotonic()
+        """One status read on the poll-rate grid (host pacing only), logged when a plan runs."""
+        now = time.monotonic()
+        if self._next_poll > now:
+            time.sleep(self._next_poll - now)
+        else:
+            self._next_poll = now  # behind (a slow bus): no burst to catch up
+        self._next_poll += 1.0 / self.config.poll_rate_hz
         status = self._read()
         t_host = time.monotonic()
         if self._rows is not None:
@@ -270,6 +272,10 @@ class Rig:
             self._rows.append((t_host, self._joints(status), rates, bool(status.moving.any()), self._segment))
             self._report({"phase": "move" if status.moving.any() else "settle"})
         return status
+
+    def _relabel_last(self, segment: int) -> None:
+        if self._rows:
+            self._rows[-1] = (*self._rows[-1][:4], segment)
 
     def _report(self, info: dict) -> None:
         if self._progress is not None:
@@ -316,6 +322,7 @@ class Rig:
     def _safe_stop(self, park: bool) -> str:
         """Halt where we are, go back to zero if ``park``, torque off. Never raises; says what it managed."""
         done = []
+        self._segment = -1
         try:
             status = self._read(check_alert=False)
             self._goal = status.position.astype(np.int64)

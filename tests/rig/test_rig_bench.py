@@ -1,0 +1,194 @@
+"""The rig client against the bench's rig emulator, through its pty and the real Dynamixel protocol."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import dynamixel_sdk as dxl
+import numpy as np
+import pytest
+from conftest import rig_port
+
+from mavcal.errors import RigError, UserAbort
+from mavcal.rig import plans as pl
+from mavcal.rig.config import AXES, JointConfig, RigConfig
+from mavcal.rig.driver import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, HardwareError, ServoBus
+from mavcal.rig.kinematics import RAD_PER_STEP
+from mavcal.rig.runner import Rig
+
+D = np.deg2rad
+pytestmark = pytest.mark.timeout(60)
+
+
+def _register(bus: ServoBus, addr: int, size: int) -> list[int]:
+    """Read one control-table item of all three servos with the SDK itself (roll, pitch, yaw order)."""
+    read = {1: bus._ph.read1ByteTxRx, 4: bus._ph.read4ByteTxRx}[size]
+    values = []
+    for dxl_id in bus.ids:
+        value, result, _err = read(bus._port, dxl_id, addr)
+        assert result == dxl.COMM_SUCCESS
+        values.append(value)
+    return values
+
+
+def _torque(port: str) -> list[int]:
+    bus = ServoBus(port, 57600, {a: RigConfig().joints[a].id for a in AXES})
+    bus.open()
+    try:
+        return _register(bus, ADDR_TORQUE_ENABLE, 1)
+    finally:
+        bus.close()
+
+
+def test_ping_model_and_present(ideal_rig):
+    with Rig(RigConfig(port=ideal_rig)) as rig:
+        assert _register(rig.bus, ADDR_TORQUE_ENABLE, 1) == [1, 1, 1]
+        reached = rig.move_to(D([20.0, -10.0, 45.0]))
+        assert np.allclose(reached, D([20.0, -10.0, 45.0]), atol=4.5 * RAD_PER_STEP)
+    assert _torque(ideal_rig) == [0, 0, 0]
+
+
+def test_wrong_id_says_so_fast(ideal_rig):
+    joints = dict(RigConfig().joints)
+    joints["pitch"] = JointConfig(id=7, min_deg=-90.0, max_deg=90.0)
+    t0 = time.monotonic()
+    with pytest.raises(RigError, match=r"joint pitch: no servo with ID 7 answered.*IDs \[3, 1\] did.*wrong ID"):
+        Rig(RigConfig(port=ideal_rig, joints=joints)).open()
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_wrong_baud_says_so_fast(ideal_rig):
+    t0 = time.monotonic()
+    with pytest.raises(RigError, match=r"no servo answered .* at 115200 baud, but ID 3 answers at 57600 baud"):
+        Rig(RigConfig(port=ideal_rig, baud=115200)).open()
+    assert time.monotonic() - t0 < 8.0
+
+
+def test_missing_port_is_a_rig_error(tmp_path):
+    with pytest.raises(RigError, match="cannot open the servo bus"):
+        Rig(RigConfig(port=str(tmp_path / "ttyNONE"))).open()
+
+
+def test_plan_logged_within_encoder_error(tmp_path):
+    """A realistic rig (offsets, backlash, encoder nonlinearity): the log matches the plan."""
+    truth = {
+        a: {
+            "offset_steps": 2.5,
+            "backlash_deg": 0.08,
+            "encoder_nonlinearity_deg": 0.05,
+            "axis_error_rad": [1e-3, -1e-3],
+        }
+        for a in AXES
+    }
+    plan = pl.Plan(
+        "test",
+        (
+            pl.StaticPose(tuple(D([30.0, -20.0, 10.0])), 30),
+            pl.Rotation("yaw", 45.0, -90.0),
+            pl.Sweep((tuple(D([0.0, 0.0, 0.0])), tuple(D([40.0, 20.0, 0.0])), tuple(D([-40.0, 20.0, 20.0]))), 30.0),
+            pl.StaticPose(tuple(D([0.0, 45.0, -30.0])), 30),
+        ),
+    )
+    cfg = RigConfig(poll_rate_hz=50.0)
+    progress = []
+    with rig_port(tmp_path, truth, speedup=10.0) as port, Rig(cfg.with_port(port)) as rig:
+        log = rig.run(plan, on_progress=progress.append)
+    assert len(log) == len(log.t_host) == len(log.joints) == len(log.segment)
+    assert np.all(np.diff(log.t_host) > 0)
+    assert set(np.unique(log.segment)) == {-1, 0, 1, 2, 3}
+    tol = cfg.settle_tolerance_steps * RAD_PER_STEP  # what "standing still at the pose" means
+    for i in (0, 3):
+        held = log.joints[log.segment == i]
+        assert len(held) >= 2 and not log.moving[log.segment == i].any()
+        assert np.all(np.abs(held - np.array(plan.segments[i].euler)) <= tol)
+    rot = log.segment == 1
+    assert np.allclose(log.joints[rot][-1], D([30.0, -20.0, -80.0]), atol=tol)
+    cruise = log.joint_rates[rot][np.abs(log.joint_rates[rot][:, 2]) > 0]
+    assert np.median(cruise[:, 2]) == pytest.approx(-pl.servo_velocity(45.0) * np.pi / 180, rel=0.02)
+    assert np.allclose(cruise[:, :2], 0.0)
+    sweep = log.segment == 2
+    assert log.moving[sweep].mean() > 0.8  # continuous: the legs do not stop in between
+    assert np.allclose(log.joints[sweep][-1], D([-40.0, 20.0, 20.0]), atol=tol)
+    assert progress and {"segment", "segments", "phase"} <= set(progress[-1])
+
+
+def test_hold_counts_fc_samples(ideal_rig):
+    calls = {"n": 0}
+
+    def fc_samples() -> int:  # an FC that has taken one more sample each time it is asked
+        calls["n"] += 1
+        return calls["n"]
+
+    with Rig(RigConfig(port=ideal_rig)) as rig:
+        log = rig.run(pl.Plan("hold", (pl.StaticPose((0.0, 0.0, 0.0), 12),)), fc_samples=fc_samples)
+    assert (log.segment == 0).sum() == 12  # one poll per FC sample asked
+
+
+def test_plan_outside_limits_refused_before_anything_moves(ideal_rig):
+    joints = dict(RigConfig().joints)
+    joints["yaw"] = JointConfig(id=1, min_deg=-90.0, max_deg=90.0)
+    plan = pl.Plan("wide", (pl.StaticPose(tuple(D([0.0, 0.0, 30.0])), 5), pl.Rotation("yaw", 30.0, 360.0)))
+    with Rig(RigConfig(port=ideal_rig, joints=joints)) as rig:
+        goals, before = _register(rig.bus, ADDR_GOAL_POSITION, 4), rig.present()
+        with pytest.raises(RigError, match=r"segment 1 \(Rotation\): joint yaw would reach 390.00 deg.*limit 90.00"):
+            rig.run(plan)
+        assert _register(rig.bus, ADDR_GOAL_POSITION, 4) == goals
+        assert np.allclose(rig.present(), before, atol=RAD_PER_STEP)
+
+
+def test_overload_stops_the_plan_torque_off(tmp_path):
+    truth = {"yaw": {"overload_at_s": 150.0}}
+    with rig_port(tmp_path, truth, speedup=20.0) as port:
+        with pytest.raises(HardwareError, match=r"joint yaw \(ID 1\): hardware error: overload.*torque is off"):
+            with Rig(RigConfig(port=port)) as rig:
+                rig.run(pl.verify_plan(hold_samples=400))
+        assert _torque(port) == [0, 0, 0]
+
+
+def test_ctrl_c_parks_and_switches_torque_off(ideal_rig):
+    def interrupt(info: dict) -> None:
+        if info["segment"] == 2:
+            signal.raise_signal(signal.SIGINT)  # what the terminal's Ctrl-C does
+
+    plan = pl.Plan("p", tuple(pl.StaticPose(tuple(D([10.0 * k, 5.0 * k, 20.0 * k])), 20) for k in range(1, 5)))
+    rig = Rig(RigConfig(port=ideal_rig))
+    rig.open()
+    try:
+        with pytest.raises(UserAbort, match="interrupted; the rig stopped, returned to zero, torque is off"):
+            rig.run(plan, on_progress=interrupt)
+        assert np.allclose(rig.present(), 0.0, atol=4.5 * RAD_PER_STEP)
+    finally:
+        rig.close()
+    assert _torque(ideal_rig) == [0, 0, 0]
+
+
+def test_second_ctrl_c_skips_parking_but_torque_goes_off(own_rig):
+    hits = {"n": 0}
+
+    def interrupt(info: dict) -> None:
+        if info["segment"] == 1 or hits["n"]:
+            hits["n"] += 1
+            if hits["n"] in (1, 3):  # once in the plan, once more while it parks
+                signal.raise_signal(signal.SIGINT)
+
+    plan = pl.Plan(
+        "p", (pl.StaticPose(tuple(D([60.0, 30.0, 90.0])), 5), pl.StaticPose(tuple(D([-60.0, -30.0, -90.0])), 5))
+    )
+    rig = Rig(RigConfig(port=own_rig))
+    rig.open()
+    with pytest.raises(UserAbort, match="return to zero skipped .interrupted again., torque is off"):
+        rig.run(plan, on_progress=interrupt)
+    rig.close()
+    assert _torque(own_rig) == [0, 0, 0]
+
+
+def test_lost_bus_is_a_clear_rig_error(tmp_path):
+    with rig_port(tmp_path, {}) as port:
+        rig = Rig(RigConfig(port=port))
+        rig.open()
+    t0 = time.monotonic()
+    with pytest.raises(RigError, match=r"lost the servo bus|no status packet"):
+        rig.run(pl.verify_plan())
+    assert time.monotonic() - t0 < 10.0
+    rig.close()
