@@ -169,10 +169,11 @@ class RigEmulator:
         recipients = list(servos) if target == BROADCAST_ID else [by_id[target]] if target in by_id else []
         replies = []
         for servo in recipients:
+            # the status goes out under the ID and Status Return Level the instruction found
+            dxl_id, level = servo.dxl_id, servo.status_return_level
             error, data = self._single(servo, inst, params, t)
-            level = servo.status_return_level
             if target != BROADCAST_ID and (level == 2 or (level == 1 and inst == Instruction.READ)):
-                replies.append((servo, self._status(servo, error, data)))
+                replies.append((servo, self._status(servo, error, data, dxl_id)))
             if error != ErrorCode.NONE:
                 continue
             # REBOOT and FACTORY_RESET act after their status packet was built; a broadcast
@@ -246,5 +247,6 @@ class RigEmulator:
             k += 5 + length
 
     @staticmethod
-    def _status(servo: XL330, error: ErrorCode, data: bytes = b"") -> bytes:
-        return status_packet(servo.dxl_id, int(error) | (ALERT if servo.alert else 0), data)
+    def _status(servo: XL330, error: ErrorCode, data: bytes = b"", dxl_id: int | None = None) -> bytes:
+        dxl_id = servo.dxl_id if dxl_id is None else dxl_id
+        return status_packet(dxl_id, int(error) | (ALERT if servo.alert else 0), data)
