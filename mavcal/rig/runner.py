@@ -269,13 +269,14 @@ class Rig:
         t_host = time.monotonic()
         if self._rows is not None:
             rates = self._sign * status.velocity * np.deg2rad(DPS_PER_VELOCITY_UNIT)
-            self._rows.append((t_host, self._joints(status), rates, bool(status.moving.any()), self._segment))
+            moving = bool(status.moving.any())
+            self._rows.append((t_host, self._joints(status), rates, moving, self._segment, self._servo_ms / 1000.0))
             self._report({"phase": "move" if status.moving.any() else "settle"})
         return status
 
     def _relabel_last(self, segment: int) -> None:
         if self._rows:
-            self._rows[-1] = (*self._rows[-1][:4], segment)
+            self._rows[-1] = (*self._rows[-1][:4], segment, *self._rows[-1][5:])
 
     def _report(self, info: dict) -> None:
         if self._progress is not None:
@@ -294,6 +295,7 @@ class Rig:
             moving=np.array([r[3] for r in rows], dtype=bool),
             segment=np.array([r[4] for r in rows], dtype=int),
             t_fc=np.full(n, np.nan),
+            t_servo=np.array([r[5] for r in rows], dtype=float),
         )
 
     # -- safety -----------------------------------------------------------------------------------

@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 from conftest import rig_port
 
+from mavcal.cli import main
 from mavcal.errors import RigError, UserAbort
 from mavcal.rig import plans as pl
 from mavcal.rig.config import AXES, JointConfig, RigConfig
+from mavcal.rig.config import load as load_config
+from mavcal.rig.config import save as save_config
 from mavcal.rig.driver import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, HardwareError, ServoBus
 from mavcal.rig.kinematics import RAD_PER_STEP
 from mavcal.rig.runner import Rig
@@ -138,7 +141,7 @@ def test_plan_outside_limits_refused_before_anything_moves(ideal_rig):
 
 
 def test_overload_stops_the_plan_torque_off(tmp_path):
-    truth = {"yaw": {"overload_at_s": 150.0}}
+    truth = {"yaw": {"overload_at_s": 100.0}}  # simulated s: ~5 s into the run at speedup 20
     with rig_port(tmp_path, truth, speedup=20.0) as port:
         with pytest.raises(HardwareError, match=r"joint yaw \(ID 1\): hardware error: overload.*torque is off"):
             with Rig(RigConfig(port=port)) as rig:
@@ -192,3 +195,26 @@ def test_lost_bus_is_a_clear_rig_error(tmp_path):
         rig.run(pl.verify_plan())
     assert time.monotonic() - t0 < 10.0
     rig.close()
+
+
+def test_cli_rig_check_and_zero(ideal_rig, tmp_path, capsys):
+    assert main(["rig", "check", "--rig", ideal_rig]) == 0
+    out = capsys.readouterr().out
+    assert "present: roll" in out and out.count("moved ") == 3 and "rig check passed" in out
+    cfg_file = tmp_path / "rig.toml"
+    save_config(RigConfig(port=ideal_rig), cfg_file)
+    with Rig(load_config(cfg_file)) as rig:
+        rig.move_to(D([10.0, -5.0, 30.0]))
+        rig.close(park=False)  # torque off at that pose, as a user sets the plate level by hand
+    assert main(["rig", "zero", "--rig-config", str(cfg_file)]) == 0
+    zeros = load_config(cfg_file).zeros()
+    expected = 2048 + np.rint(np.array([10.0, -5.0, 30.0]) / 360 * 4096)
+    assert np.all(np.abs(zeros - expected) <= 4)
+    with Rig(load_config(cfg_file)) as rig:
+        assert np.allclose(rig.present(), 0.0, atol=4.5 * RAD_PER_STEP)
+
+
+def test_cli_rig_check_wrong_baud_exits_4(ideal_rig, tmp_path, capsys):
+    save_config(RigConfig(port=ideal_rig, baud=1_000_000), tmp_path / "rig.toml")
+    assert main(["rig", "check", "--no-motion", "--rig-config", str(tmp_path / "rig.toml")]) == 4
+    assert "at 1000000 baud, but ID 3 answers at 57600 baud" in capsys.readouterr().err
