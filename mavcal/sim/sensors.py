@@ -12,8 +12,9 @@ Everything works on batches: one host tick's samples at once.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from scipy.signal import butter, lfilter, lfilter_zi
 from scipy.spatial.transform import Rotation, Slerp
 
 from mavcal.sim.truth import Compass, Imu
@@ -117,19 +118,41 @@ class CompassModel:
 
 
 class LowPass:
-    """The firmware's 2nd-order Butterworth low-pass on 3 axes (ArduPilot's LowPassFilter2p)."""
+    """The firmware's 2nd-order Butterworth low-pass on 3 axes: ArduPilot's LowPassFilter2p.
+
+    Coefficients and the direct form II of DigitalBiquadFilter; the first sample sets the delay line
+    to its steady state, as the firmware does, so a static pose reads settled from the start.
+    """
 
     def __init__(self, cutoff_hz: float, rate_hz: float) -> None:
         self.enabled = 0 < cutoff_hz < rate_hz / 2
         if self.enabled:
-            self.b, self.a = butter(2, cutoff_hz, fs=rate_hz)
-            self._zi_unit = lfilter_zi(self.b, self.a)
-        self.zi: np.ndarray | None = None
+            ohm = math.tan(math.pi * cutoff_hz / rate_hz)
+            c = 1.0 + 2.0 * math.cos(math.pi / 4) * ohm + ohm * ohm
+            self.b0 = ohm * ohm / c
+            self.b1 = 2.0 * self.b0
+            self.a1 = 2.0 * (ohm * ohm - 1.0) / c
+            self.a2 = (1.0 - 2.0 * math.cos(math.pi / 4) * ohm + ohm * ohm) / c
+        self.d1: list[float] | None = None
+        self.d2: list[float] = []
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         if not self.enabled:
             return x
-        if self.zi is None:  # start settled on the first sample, as a filter that ran since boot
-            self.zi = self._zi_unit[:, None] * x[0][None, :]
-        y, self.zi = lfilter(self.b, self.a, x, axis=0, zi=self.zi)
-        return y
+        rows = x.tolist()
+        if self.d1 is None:
+            gain = self.b0 + self.b1 + self.b0
+            self.d1 = [v / gain for v in rows[0]]
+            self.d2 = list(self.d1)
+        b0, b1, a1, a2 = self.b0, self.b1, self.a1, self.a2
+        d1, d2 = self.d1, self.d2
+        out = []
+        for row in rows:
+            y = []
+            for axis in range(3):
+                d0 = row[axis] - d1[axis] * a1 - d2[axis] * a2
+                y.append(d0 * b0 + d1[axis] * b1 + d2[axis] * b0)
+                d2[axis] = d1[axis]
+                d1[axis] = d0
+            out.append(y)
+        return np.array(out)
