@@ -8,10 +8,11 @@ crystal's error); ``drift = rate - 1``. Two kinds of evidence:
   closest to them on average (the lower convex hull's edge at the mean t_fc, the classic envelope
   estimate for one-way delays) gives rate and the minimum-delay offset;
 * TIMESYNC round trips: the FC's stamp belongs to the midpoint of a round trip, which fixes the offset
-  without assuming a zero minimum delay; the shortest round trips are the least disturbed. With
-  enough of them they decide the rate too: the FC answers TIMESYNC with its clock *now*, while a
-  sample's stamp may be older than its sending (a busy firmware or simulator sends late), so the
-  stream alone can mistake a growing send lag for clock drift.
+  without assuming a zero minimum delay; the shortest round trips are the least disturbed. They
+  also check the stream's rate: the FC answers TIMESYNC with its clock *now*, while a sample's
+  stamp may be older than its sending (a busy firmware or simulator sends late), so a growing send
+  lag looks like clock drift to the stream. If the two rates disagree beyond the round trips'
+  own uncertainty, the round trips decide the rate too.
 
 ``latency`` is the mean one-way delay of the samples after the mapping (with TIMESYNC), or their mean
 delay above the envelope (without it, a lower bound).
@@ -25,7 +26,8 @@ import numpy as np
 
 from mavcal.errors import LinkError
 
-MIN_SYNC_FOR_RATE = 8  #: TIMESYNC round trips (of the shorter half) that also decide the rate
+RATE_AGREEMENT = 10e-6  #: relative rate difference always taken as agreement (beyond 3 standard errors)
+MIN_SYNC_FOR_RATE = 8  #: TIMESYNC round trips (of the shorter half) needed to check the stream's rate
 
 
 @dataclass(frozen=True)
@@ -73,11 +75,13 @@ def fit_clock(
         best = rtt <= np.quantile(rtt, 0.5)
         host_at = np.asarray(sync_host_mid, dtype=float)[best] - y0
         fc_at = np.asarray(sync_fc, dtype=float)[best] - x0
+        intercept, source = float(np.mean(host_at - slope * fc_at)), "timesync+stream"
         if len(fc_at) >= MIN_SYNC_FOR_RATE and np.ptp(fc_at) > 0:
-            slope, intercept = np.polyfit(fc_at, host_at, 1)
-            rate, source = 1.0 / slope, "timesync"
-        else:
-            intercept, source = float(np.mean(host_at - slope * fc_at)), "timesync+stream"
+            (sync_slope, sync_intercept), cov = np.polyfit(fc_at, host_at, 1, cov=True)
+            tolerance = 3.0 * np.sqrt(cov[0, 0]) + RATE_AGREEMENT * slope
+            if abs(sync_slope - slope) > tolerance:  # the stream's delay floor moved
+                slope, intercept, source = float(sync_slope), float(sync_intercept), "timesync"
+                rate = 1.0 / slope
         delay = y - (intercept + slope * x)
     offset = x0 - rate * (y0 + intercept)
     return ClockMap(

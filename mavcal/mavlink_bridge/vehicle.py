@@ -211,26 +211,43 @@ class Vehicle:
         raise LinkError(f"{link.endpoint.text}: no COMMAND_ACK for {_command_name(command)} within {timeout:g} s")
 
     def reboot(self, timeout: float = 30.0) -> None:
-        """Reboot the autopilot, wait for it to come back, and re-request the recorded streams."""
+        """Reboot the autopilot, wait for it to come back, and re-request the recorded streams.
+
+        "Back" means a heartbeat after either a silence of several heartbeat periods or an FC boot
+        clock (SYSTEM_TIME, asked for on each heartbeat) that went backwards.
+        """
         link = self.link
         period = self._heartbeat_period()
-        before = self.heartbeats
-        link.send(link.mav.command_long_encode(*self.target, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, 0, 0, 0, 0, 0, 0))
+        boot_before = self._boot_time(wait=max(1.0, 3 * period))
+        link.send(link.mav.command_long_encode(*self.target, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, *[0] * 6))
         deadline = time.monotonic() + timeout
-        silence = max(3.0 * period, 0.3)
-        went_quiet = False
+        silence = max(2.5 * period, 0.3)
+        went_quiet, seen = False, self.heartbeats
         while time.monotonic() < deadline:
             time.sleep(min(0.05, period / 4))
-            quiet_for = time.monotonic() - self.last_heartbeat
-            if quiet_for >= silence:
+            if time.monotonic() - self.last_heartbeat >= silence:
                 went_quiet = True
-            elif went_quiet and self.heartbeats > before:
-                break
+            elif self.heartbeats > seen:
+                seen = self.heartbeats
+                if went_quiet:
+                    break
+                booted = self._boot_time(wait=min(1.0, period))
+                if boot_before is not None and booted is not None and booted < boot_before:
+                    break
         else:
-            state = "came back" if not went_quiet else "did not come back"
+            state = "did not come back" if went_quiet else "never showed that it rebooted"
             raise LinkError(f"{link.endpoint.text}: the autopilot {state} within {timeout:g} s of the reboot command")
         for recorder in list(self._recorders):
             recorder.request_streams()
+
+    def _boot_time(self, wait: float) -> float | None:
+        """The FC's time since boot (s) from a requested SYSTEM_TIME, or None if none came."""
+        link = self.link
+        with link.subscribe("SYSTEM_TIME") as q:
+            msg_id = mavlink().MAVLINK_MSG_ID_SYSTEM_TIME
+            link.send(link.mav.command_long_encode(*self.target, MAV_CMD_REQUEST_MESSAGE, 0, msg_id, *[0] * 6))
+            got = wait_for(q, self._from_vehicle, time.monotonic() + wait)
+        return None if got is None else got[0].time_boot_ms * 1e-3
 
     def _heartbeat_period(self) -> float:
         """Host seconds between heartbeats, measured (1 s nominal; shorter under --speedup)."""

@@ -18,6 +18,15 @@ def _stream(rng, n=4000, span=20.0, jitter=0.003):
     return sent, t_fc, t_host
 
 
+def _round_trips(rng, n=40, start=100.0, span=20.0, jitter=0.003):
+    """TIMESYNC: sent at s, stamped by the FC on arrival, answered back; jitter on both legs."""
+    sent = np.linspace(start, start + span, n)
+    there, back = rng.uniform(0, jitter, n), rng.uniform(0, jitter, n)
+    stamped = sent + LATENCY + there
+    rtt = 2 * LATENCY + there + back
+    return sent + rtt / 2, OFFSET + RATE * stamped, rtt
+
+
 def test_noise_free_stamps_recover_the_line_exactly():
     sent = np.linspace(0, 10, 2001)
     clock = fit_clock(OFFSET + RATE * sent, sent + LATENCY)
@@ -38,13 +47,21 @@ def test_stream_envelope_recovers_rate_and_minimum_delay_offset():
 def test_timesync_round_trips_fix_the_offset_and_measure_the_latency():
     rng = np.random.default_rng(4)
     _, t_fc, t_host = _stream(rng)
-    sent = np.linspace(100.0, 120.0, 40)
-    rtt = 2 * LATENCY + rng.uniform(0, 0.003, 40)
-    mid = sent + rtt / 2
-    clock = fit_clock(t_fc, t_host, mid, OFFSET + RATE * mid, rtt)
+    clock = fit_clock(t_fc, t_host, *_round_trips(rng))
     assert clock.fc_to_host(OFFSET + RATE * 110.0) == pytest.approx(110.0, abs=1e-3)
     assert clock.latency == pytest.approx(LATENCY + 0.0015, abs=6e-4)  # mean delay incl. jitter
+    assert clock.source == "timesync+stream"  # the stream agrees with the round trips: its rate is kept
+
+
+def test_a_growing_send_lag_is_not_taken_for_drift():
+    rng = np.random.default_rng(6)
+    sent, t_fc, t_host = _stream(rng)
+    t_host = t_host + 0.01 * (sent - sent[0])  # a simulator falling behind by 1 %
+    stream_only = fit_clock(t_fc, t_host)
+    assert abs(stream_only.rate / RATE - 1) > 5e-3
+    clock = fit_clock(t_fc, t_host, *_round_trips(rng, n=60))
     assert clock.source == "timesync"
+    assert clock.rate == pytest.approx(RATE, rel=2e-4)
 
 
 def test_many_samples_are_thinned_without_losing_precision():

@@ -1,0 +1,69 @@
+"""A lossy, late, jittery link with an FC clock that is offset and drifts; and a reboot mid-session."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from mavcal.mavlink_bridge import connect
+from tests.bridge.conftest import SPEEDUP
+
+OFFSET, DRIFT_PPM, LATENCY, JITTER = 1234.5, 2000.0, 0.004, 0.004
+
+
+def _wait(predicate, host_timeout: float) -> bool:
+    deadline = time.monotonic() + host_timeout
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.fixture(scope="module")
+def lossy(bench_factory):
+    link = (
+        f"loss = 0.05\nlatency = {LATENCY}\njitter = {JITTER}\nclock_offset = {OFFSET}\nclock_drift_ppm = {DRIFT_PPM}\n"
+    )
+    return bench_factory("ardupilot", link=link)
+
+
+def test_loss_is_reported_and_recording_keeps_going_and_clock_is_recovered(lossy):
+    with connect(lossy.fc) as vehicle:
+        rec = vehicle.record({"HIGHRES_IMU": 200, "ATTITUDE": 50})
+        assert _wait(lambda: rec.count("acc") >= 1200, 6.0 / SPEEDUP + 15)
+        lost = rec.lost()
+        received = rec.count("acc") + len(rec.attitude()[0])
+        assert 0.02 < lost["link"] / (received + lost["link"]) < 0.09, lost
+        assert lost["HIGHRES_IMU"] > 0
+        report = {s.message: s for s in rec.rate_report()}
+        assert report["HIGHRES_IMU"].result == "accepted"  # asked again when a request or its ACK was lost
+        assert report["HIGHRES_IMU"].achieved_hz == pytest.approx(0.95 * 200, rel=0.04)
+        before = rec.count("acc")
+        assert _wait(lambda: rec.count("acc") >= before + 200, 15.0)  # it keeps going
+
+        clock = rec.clock
+        assert clock.source.startswith("timesync")
+        assert clock.rate == pytest.approx(SPEEDUP * (1 + DRIFT_PPM * 1e-6), abs=SPEEDUP * 300e-6)
+        # the FC booted (FC time = OFFSET) between launching the bench and its "ready"
+        at_ready = float(clock.host_to_fc(lossy.ready))
+        assert OFFSET - 0.05 <= at_ready <= OFFSET + clock.rate * (lossy.ready - lossy.launched) + 0.05
+        # samples are received one link delay after the FC stamped them (latency + jitter, host s)
+        acc = rec.series("acc")
+        delay = acc.t_host - clock.fc_to_host(acc.t_fc)
+        assert np.median(delay) == pytest.approx((LATENCY + JITTER / 2) / SPEEDUP, abs=0.01)
+        assert clock.latency == pytest.approx(np.mean(delay), abs=2e-3)
+
+
+def test_a_reboot_mid_session_is_survived(bench_factory):
+    bench = bench_factory("ardupilot", fc="reboot_time = 2.0\n")
+    with connect(bench.fc) as vehicle:
+        rec = vehicle.record({"HIGHRES_IMU": 100})
+        assert _wait(lambda: rec.count("acc") >= 100, 10.0)
+        vehicle.reboot(timeout=20.0)
+        after = rec.count("acc")
+        assert _wait(lambda: rec.count("acc") >= after + 400, 10.0)  # streams re-requested
+        t_fc = rec.series("acc").t_fc
+        assert np.sum(np.diff(t_fc) < 0) == 1  # one reset of the FC clock
+        assert rec.clock.rate == pytest.approx(SPEEDUP, rel=2e-3)  # mapped from after the reboot
+        assert vehicle.params.get("INS_ACC_ID") > 0  # the parameter protocol works again
