@@ -155,7 +155,7 @@ class ManeuverError:
 class AttitudeCheck:
     label: str
     maneuvers: list[ManeuverError]
-    max_deg: np.ndarray  #: (3,) over the whole recording
+    max_deg: np.ndarray  #: (3,) over every plan segment (the still lead-in excluded)
     rms_deg: np.ndarray
     field_ned: np.ndarray
     extras: dict[str, Any] = field(default_factory=dict)
@@ -241,11 +241,12 @@ def check_attitude(
                 cross_axis_deg=float(np.abs(e[:, others]).max()),
             )
         )
+    scored = err[segment >= 0] if np.any(segment >= 0) else err  # the still lead-in is the filter's settling
     return AttitudeCheck(
         label=label,
         maneuvers=maneuvers,
-        max_deg=np.abs(err).max(axis=0),
-        rms_deg=np.sqrt(np.mean(err**2, axis=0)),
+        max_deg=np.abs(scored).max(axis=0),
+        rms_deg=np.sqrt(np.mean(scored**2, axis=0)),
         field_ned=field_ned if field_ned is not None else np.full(3, np.nan),
     )
 

@@ -269,3 +269,36 @@ def imu_recording(
     moving = np.any(np.abs(commanded_rates) > 1e-9, axis=1)
     rig = RigLog(t, reading, commanded_rates, moving, segment, t)
     return series["acc"], series["gyro"], series["mag"], rig
+
+
+def trajectory(
+    start: np.ndarray, steps: list[tuple], rate_hz: float = 100.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, euler, euler rates, segment) of a plan: ("hold", seconds) or ("move", target euler, seconds).
+
+    Moves interpolate every joint from where it is to the target by a raised cosine; each step is
+    its own segment.
+    """
+    dt = 1.0 / rate_hz
+    current = np.asarray(start, float)
+    ts, es, rs, ss = [], [], [], []
+    clock = 0.0
+    for seg, step in enumerate(steps):
+        duration = step[-1]
+        tau = np.arange(int(round(duration * rate_hz))) * dt
+        if step[0] == "hold":
+            e = np.tile(current, (len(tau), 1))
+            r = np.zeros_like(e)
+        else:
+            target = np.asarray(step[1], float)
+            s = 0.5 * (1 - np.cos(np.pi * tau / duration))
+            ds = 0.5 * np.pi / duration * np.sin(np.pi * tau / duration)
+            e = current + np.outer(s, target - current)
+            r = np.outer(ds, target - current)
+            current = target
+        ts.append(clock + tau)
+        es.append(e)
+        rs.append(r)
+        ss.append(np.full(len(tau), seg))
+        clock += len(tau) * dt
+    return np.concatenate(ts), np.vstack(es), np.vstack(rs), np.concatenate(ss)
