@@ -18,6 +18,8 @@ import numpy as np
 from mavcal.errors import InputError
 from mavcal.params.values import INT_TYPES, REAL32, REAL64, Params, canonical
 
+__all__ = ["FORMATS", "Change", "ParamFile", "canonical", "diff", "dumps", "format_value", "loads", "read", "write"]
+
 FORMATS = ("mission_planner", "mavproxy", "qgc", "json")
 SUFFIX = {".param": "mission_planner", ".parm": "mavproxy", ".params": "qgc", ".json": "json"}
 NAME = re.compile(r"[A-Za-z0-9_]{1,16}")

@@ -19,6 +19,7 @@ from typing import Protocol
 from mavcal.errors import LinkError, MavcalError, ParamError
 from mavcal.params import files
 from mavcal.params.firmware import firmware
+from mavcal.params.neutral import neutral_plan
 from mavcal.params.validate import validate
 from mavcal.params.values import canonical
 
@@ -130,13 +131,20 @@ def upload(
     on_progress: Progress | None = None,
     reboot_timeout: float = 60.0,
     restore_timeout: float = 30.0,
+    neutral: bool = False,
+    current: Mapping[str, float] | None = None,
 ) -> UploadReport:
-    """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong."""
+    """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong.
+
+    ``neutral=True`` is for identity values (:func:`neutralise`): the pre-arm checks are expected
+    to fail on them, so they are not applied, and no calibration is force-saved. ``current`` saves a
+    second full read when the caller has just fetched every parameter; it becomes the backup.
+    """
     flavour = vehicle.identity.autopilot
     fw = firmware(flavour)
-    current = vehicle.params.fetch_all()
+    current = dict(current) if current is not None else vehicle.params.fetch_all()
     types = dict(vehicle.params.types)
-    validate(flavour, values, current)
+    validate(flavour, values, current, prearm=not neutral)
     changes = {n: float(v) for n, v in values.items() if _differs(current, types, n, v)}
     backup = write_backup(Path(session_dir) / "params", current, types, vehicle.identity.sysid, vehicle.identity.compid)
     if not changes:
@@ -151,7 +159,7 @@ def upload(
             if on_progress is not None:
                 on_progress(name, value)
         stage = "in the post-steps"
-        steps = _post_steps(vehicle, flavour, list(changes))
+        steps = [] if neutral else _post_steps(vehicle, flavour, list(changes))
         rebooted = any(fw.needs_reboot(n) for n in changes)
         if rebooted:
             stage = "in the reboot"
@@ -163,6 +171,13 @@ def upload(
     changed = {n: (current[n], v) for n, v in changes.items()}
     notes = _notes(flavour, {**current, **changes}, touched)
     return UploadReport(backup, changed, rebooted, tuple(steps), tuple(notes))
+
+
+def neutralise(vehicle: Vehicle, session_dir: str | Path, **options) -> UploadReport:
+    """Make the vehicle stream raw sensor data (mavcal.params.neutral), backed up and verified like an upload."""
+    current = vehicle.params.fetch_all()
+    plan = neutral_plan(vehicle.identity.autopilot, current)
+    return upload(vehicle, plan.values, session_dir, neutral=True, current=current, **options)
 
 
 def _restore_after_failure(

@@ -102,15 +102,19 @@ def _px4_checks(merged: Params, values: Params) -> list[str]:
     return found
 
 
-def validate(flavour: str, values: Params, current: Params | None = None) -> None:
-    """Raise ParamError listing every violation in ``values`` (checked against ``current`` if given)."""
+def validate(flavour: str, values: Params, current: Params | None = None, *, prearm: bool = True) -> None:
+    """Raise ParamError listing every violation in ``values`` (checked against ``current`` if given).
+
+    ``prearm=False`` skips the checks that only matter for flying (zero offsets, device-id slots),
+    for neutral values that are meant to be temporary.
+    """
     if flavour not in RULES:
         raise ParamError(f"cannot validate parameters for unknown autopilot {flavour!r}")
     found = []
     if current is not None:
         found += [f"{n} does not exist on this vehicle" for n in values if n not in current]
     found += _range_violations(flavour, values)
-    if not found:
+    if prearm and not found:
         checks = _ardupilot_checks if flavour == "ardupilot" else _px4_checks
         found += checks({**(current or {}), **values}, values)
     if found:
