@@ -2,11 +2,12 @@
 
 IDs 1 = yaw (base), 2 = pitch (first ring), 3 = roll (plate), factory 57600 baud. The bus thread blocks
 in select() and answers PING (unicast and broadcast), READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET,
-REBOOT, CLEAR, SYNC_READ, SYNC_WRITE, BULK_READ and BULK_WRITE, with the Status Return Level and
-Return Delay Time rules of the e-manual. Like a wire, a servo whose Baud Rate(8) differs from the
-port's termios speed hears nothing, and (``wire_timing``) a reply arrives only after the bytes would
-have crossed the wire: ``bytes * 10 / baud`` for the request and each reply plus the Return Delay Time,
-in host seconds. Status packets can be dropped or corrupted with the truth's probabilities.
+REBOOT, CLEAR, SYNC_READ, SYNC_WRITE, BULK_READ, BULK_WRITE, FAST_SYNC_READ and FAST_BULK_READ, with
+the Status Return Level and Return Delay Time rules of the e-manual. Like a wire, a servo whose Baud
+Rate(8) differs from the port's termios speed hears nothing, and (``wire_timing``) a reply arrives only
+after the bytes would have crossed the wire: ``bytes * 10 / baud`` for the request and each reply plus
+the Return Delay Time, in host seconds. Status packets can be dropped or corrupted with the truth's
+probabilities.
 """
 
 from __future__ import annotations
@@ -26,11 +27,13 @@ from mavcal.sim.clock import SimClock
 from mavcal.sim.dxl_protocol import (
     ALERT,
     BROADCAST_ID,
+    HEADER,
     ErrorCode,
     Instruction,
     Packet,
     PacketReader,
     corrupt,
+    crc16,
     status_packet,
 )
 from mavcal.sim.plate import Plate, joint_steps
@@ -140,14 +143,15 @@ class RigEmulator:
         byte_time = 10.0 / baud if self.truth.wire_timing and baud else 0.0
         t_wire = max(now, self._bus_free) + packet.wire_length * byte_time
         p_drop, p_bad = self.truth.status_drop_probability, self.truth.status_corrupt_probability
+        out = []
         for servo, reply in self._execute(packet, listening):
             t_wire += servo.return_delay_s * (byte_time > 0) + len(reply) * byte_time
             draw = self._rng.random() if p_drop or p_bad else 1.0
             if draw < p_drop:
                 continue
-            if draw < p_drop + p_bad:
-                reply = corrupt(reply)
-            self._outbox.append((t_wire, reply))
+            out.append(corrupt(reply) if draw < p_drop + p_bad else reply)
+        if out:  # one write when the last reply is through: fewer wake-ups, same end time
+            self._outbox.append((t_wire, b"".join(out)))
         self._bus_free = t_wire
 
     def _execute(self, packet: Packet, servos: list[XL330]) -> list[tuple[XL330, bytes]]:
@@ -163,6 +167,8 @@ class RigEmulator:
             return [(s, self._status(s, ErrorCode.NONE, s.ping(t))) for s in chosen if s]
         if inst in (Instruction.SYNC_READ, Instruction.BULK_READ):
             return self._group_read(inst, params, by_id, t)
+        if inst in (Instruction.FAST_SYNC_READ, Instruction.FAST_BULK_READ):
+            return self._fast_read(inst, params, by_id, t)
         if inst in (Instruction.SYNC_WRITE, Instruction.BULK_WRITE):
             self._group_write(inst, params, by_id, t)
             return []
@@ -208,18 +214,21 @@ class RigEmulator:
             return servo.clear_multi_turn(t), b""
         return ErrorCode.INSTRUCTION, b""
 
-    def _group_read(self, inst: int, params: bytes, by_id: dict[int, XL330], t: float) -> list[tuple[XL330, bytes]]:
-        if inst == Instruction.SYNC_READ:
+    @staticmethod
+    def _read_requests(inst: int, params: bytes) -> list[tuple[int, int, int]]:
+        """(id, address, length) of each servo a sync or bulk read asks, in bus order."""
+        if inst in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ):
             if len(params) < 5:
                 return []
             addr, length = _u16(params, 0), _u16(params, 2)
-            requests = [(i, addr, length) for i in params[4:]]
-        else:
-            if len(params) % 5:
-                return []
-            requests = [(params[k], _u16(params, k + 1), _u16(params, k + 3)) for k in range(0, len(params), 5)]
+            return [(i, addr, length) for i in params[4:]]
+        if len(params) % 5:
+            return []
+        return [(params[k], _u16(params, k + 1), _u16(params, k + 3)) for k in range(0, len(params), 5)]
+
+    def _group_read(self, inst: int, params: bytes, by_id: dict[int, XL330], t: float) -> list[tuple[XL330, bytes]]:
         replies = []
-        for dxl_id, addr, length in requests:
+        for dxl_id, addr, length in self._read_requests(inst, params):
             servo = by_id.get(dxl_id)
             if servo is None:
                 break  # the next servo waits for this one's status, which never comes
@@ -227,6 +236,21 @@ class RigEmulator:
                 error, data = servo.read(addr, length, t)
                 replies.append((servo, self._status(servo, error, data)))
         return replies
+
+    def _fast_read(self, inst: int, params: bytes, by_id: dict[int, XL330], t: float) -> list[tuple[XL330, bytes]]:
+        """One status packet from ID 0xFE: ``55 [ERR ID DATA CRC]...``, each CRC running over the packet so
+        far, so the last one is the packet's own CRC (the layout the SDK's fastSyncRead parses)."""
+        requests = self._read_requests(inst, params)
+        servos = [by_id.get(dxl_id) for dxl_id, _, _ in requests]
+        if not requests or None in servos:
+            return []  # the chain breaks at a missing servo: the host times out
+        length = 1 + sum(n + 4 for _, _, n in requests)
+        packet = bytearray(HEADER + bytes([BROADCAST_ID]) + length.to_bytes(2, "little") + bytes([Instruction.STATUS]))
+        for servo, (dxl_id, addr, n) in zip(servos, requests, strict=True):
+            error, data = servo.read(addr, n, t)
+            packet += bytes([int(error) | (ALERT if servo.alert else 0), dxl_id]) + data.ljust(n, b"\0")
+            packet += crc16(packet).to_bytes(2, "little")
+        return [(servos[-1], bytes(packet))]
 
     @staticmethod
     def _group_write(inst: int, params: bytes, by_id: dict[int, XL330], t: float) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavcal.sim.dxl_protocol import ErrorCode
 from mavcal.sim.xl330 import (
@@ -170,3 +172,27 @@ def test_encoder_nonlinearity_moves_the_true_shaft():
     shaft = servo.horn(10.0)[0]
     assert reg(servo, "present_position", 10.0) == 1000
     assert shaft + amp * math.sin(2 * math.pi * shaft / 4096 + phase) == pytest.approx(1000, abs=1e-9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p0=st.floats(-5000, 5000),
+    v0=st.floats(-3000, 3000),
+    target=st.floats(-5000, 5000),
+    v_max=st.floats(1, 7000),
+    a_max=st.one_of(st.floats(10, 1e5), st.just(math.inf)),
+)
+def test_planned_moves_are_continuous_bounded_and_arrive(p0, v0, target, v_max, a_max):
+    segs = plan_move(0.0, p0, v0, target, v_max, a_max)
+    assert segs[-1].p0 == target and segs[-1].v0 == 0.0 and segs[-1].dt == math.inf
+    p, v = p0, v0
+    for seg in segs:
+        if math.isfinite(a_max):  # with an infinite acceleration the velocity jumps
+            assert seg.p0 == pytest.approx(p, abs=1e-6) and seg.v0 == pytest.approx(v, abs=1e-6)
+        assert abs(seg.a) <= a_max
+        assert abs(seg.v0) <= max(abs(v0), v_max) + 1e-9
+        p, v = seg.at(seg.end) if seg.dt < math.inf else (seg.p0, seg.v0)
+        if seg.dt < math.inf:
+            v_end = seg.at(seg.end)[1]
+            # one velocity sign per segment (up to round-off at the end), as the gear-play model needs
+            assert abs(v_end) <= 1e-9 * (1 + abs(seg.v0)) or v_end * seg.v0 >= 0

@@ -23,6 +23,7 @@ import pytest
 import tomli_w
 
 from mavcal.conventions import frames
+from mavcal.sim.dxl_protocol import Instruction, instruction_packet
 from mavcal.sim.plate import Plate, joint_steps
 from mavcal.sim.rig_truth import RigTruth
 from mavcal.sim.xl330 import XL330
@@ -240,6 +241,46 @@ def test_bulk_read_and_bulk_write(ideal):
     assert read.txRxPacket() == dxl.COMM_SUCCESS
     assert read.getData(1, 65, 1) == 1 and read.getData(2, 0, 2) == 1200
     ok(ph.write1ByteTxRx(port, 1, 65, 0))
+
+
+def test_fast_sync_read_and_fast_bulk_read(ideal):
+    port, ph = ideal
+    read = dxl.GroupSyncRead(port, ph, 0, 3)  # Model Number(0) and Firmware Version(6)... first 3 bytes
+    for dxl_id in IDS.values():
+        read.addParam(dxl_id)
+    assert read.fastSyncRead() == dxl.COMM_SUCCESS
+    assert [read.getData(i, 0, 2) for i in (1, 2, 3)] == [1200, 1200, 1200]
+    bulk = dxl.GroupBulkRead(port, ph)
+    assert bulk.addParam(3, 7, 1) and bulk.addParam(1, 132, 4)
+    assert bulk.fastBulkRead() == dxl.COMM_SUCCESS
+    assert bulk.getData(3, 7, 1) == 3 and 0 <= bulk.getData(1, 132, 4) < 4096
+
+
+def test_a_corrupted_instruction_gets_a_crc_error(ideal):
+    port, ph = ideal
+    packet = bytearray(instruction_packet(2, Instruction.READ, bytes([132, 0, 4, 0])))
+    packet[-1] ^= 0xFF
+    port.clearPort()
+    port.setPacketTimeout(11)
+    port.writePort(list(packet))
+    status, comm = ph.rxPacket(port, False)
+    assert comm == dxl.COMM_SUCCESS and status[8] == 3  # CRC Error
+    assert ok(ph.ping(port, 2)) == 1200
+
+
+def test_baud_rate_item_moves_the_servo_to_another_speed(ideal):
+    port, ph = ideal
+    ok(ph.write1ByteTxRx(port, 1, 64, 0))  # Baud Rate is EEPROM
+    ok(ph.write1ByteTxRx(port, 1, 8, 3))  # 1 Mbps; the reply still comes at the old speed
+    assert ph.ping(port, 1)[1] == dxl.COMM_RX_TIMEOUT
+    assert ok(ph.ping(port, 2)) == 1200
+    assert port.setBaudRate(1_000_000)
+    try:
+        assert ok(ph.ping(port, 1)) == 1200
+        ok(ph.write1ByteTxRx(port, 1, 8, 1))
+    finally:
+        assert port.setBaudRate(57600)
+    assert ok(ph.ping(port, 1)) == 1200
 
 
 def test_overload_shows_as_a_hardware_error_until_reboot(tmp_path):
