@@ -212,7 +212,9 @@ def fast_plan(hold_samples: int = 200) -> Plan:
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
         segs.append(StaticPose(start, short))
-        segs += [Rotation(axis, rate, 360.0 * (-1) ** k) for k, rate in enumerate(rates)]
+        for k, rate in enumerate(rates):  # a still pose after each turn: single-joint motions integrate exactly
+            end = start if k % 2 == 1 else tuple(np.add(start, np.deg2rad(360.0) * (np.array(AXES) == axis)))
+            segs += [Rotation(axis, rate, 360.0 * (-1) ** k), StaticPose(end, short)]
     sweep = []
     for k, pitch in enumerate((-60, -20, 20, 60)):
         ends = (-180, 180) if k % 2 == 0 else (180, -180)

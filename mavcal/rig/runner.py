@@ -82,14 +82,14 @@ class Rig:
             self.bus.close()
             raise
         try:
-            self.bus.configure([self._v_units] * 3, [self._a_units] * 3)
-            status = self._read()
-            self._goal = status.position.astype(np.int64)
-            self.bus.write_goals(list(self._goal))
-            self.bus.set_torque(True)
-            self._torque = True
+            with self._guarded():  # nothing to park yet: the torque goes on last
+                self.bus.configure([self._v_units] * 3, [self._a_units] * 3)
+                status = self._read()
+                self._goal = status.position.astype(np.int64)
+                self.bus.write_goals(list(self._goal))
+                self.bus.set_torque(True)
+                self._torque = True
         except BaseException:
-            self._safe_stop(park=False)
             self.bus.close()
             raise
 
@@ -269,9 +269,9 @@ class Rig:
         t_host = time.monotonic()
         if self._rows is not None:
             rates = self._sign * status.velocity * np.deg2rad(DPS_PER_VELOCITY_UNIT)
-            moving = bool(status.moving.any())
-            self._rows.append((t_host, self._joints(status), rates, moving, self._segment, self._servo_ms / 1000.0))
-            self._report({"phase": "move" if status.moving.any() else "settle"})
+            moving, joints = bool(status.moving.any()), self._joints(status)
+            self._rows.append((t_host, joints, rates, moving, self._segment, self._servo_ms / 1000.0))
+            self._report({"phase": "move" if moving else "settle", "joints": joints})
         return status
 
     def _relabel_last(self, segment: int) -> None:

@@ -100,3 +100,15 @@ def test_body_rates_match_finite_rotation(euler, rates):
     omega_skew = -(r1 - r0) @ ((r0 + r1) / 2).T / h  # dR_BE/dt = -[w]x R_BE
     omega = np.array([omega_skew[2, 1], omega_skew[0, 2], omega_skew[1, 0]])
     assert np.allclose(k.body_rates_from_joints(j, d), omega, atol=1e-6)
+
+
+def test_vectorised_over_a_log():
+    """RigLog arrays (N, 3) go straight through: attitude and body rate per sample."""
+    joints = D([[0, 0, 0], [90, 0, 0], [30, 20, 10]])
+    rates = np.array([[0, 0, 1.0], [0, 0, 1.0], [0.1, 0.2, 0.3]])
+    assert k.r_be_from_joints(joints).shape == (3, 3, 3)
+    assert k.quaternion_from_joints(joints).shape == (3, 4)
+    omega = k.body_rates_from_joints(joints, rates)
+    assert np.allclose(omega[:2], [[0, 0, 1.0], [0, 1.0, 0]], atol=1e-12)
+    assert np.allclose(omega[2], k.body_rates_from_joints(joints[2], rates[2]))
+    assert np.allclose(k.joints_from_r_be(k.r_be_from_joints(joints)), joints)

@@ -218,3 +218,11 @@ def test_cli_rig_check_wrong_baud_exits_4(ideal_rig, tmp_path, capsys):
     save_config(RigConfig(port=ideal_rig, baud=1_000_000), tmp_path / "rig.toml")
     assert main(["rig", "check", "--no-motion", "--rig-config", str(tmp_path / "rig.toml")]) == 4
     assert "at 1000000 baud, but ID 3 answers at 57600 baud" in capsys.readouterr().err
+
+
+def test_lost_and_corrupt_status_packets_are_retried(tmp_path):
+    truth = {"status_drop_probability": 0.03, "status_corrupt_probability": 0.03, "fault_seed": 7}
+    plan = pl.Plan("p", (pl.StaticPose(tuple(D([20.0, 10.0, -30.0])), 50), pl.Rotation("roll", 60.0, -45.0)))
+    with rig_port(tmp_path, truth) as port, Rig(RigConfig(port=port)) as rig:
+        log = rig.run(plan)
+    assert np.allclose(log.joints[-1], D([-25.0, 10.0, -30.0]), atol=4.5 * RAD_PER_STEP)
