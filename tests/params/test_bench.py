@@ -6,17 +6,22 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import tomllib
 
 import numpy as np
 import pytest
 
+from mavcal.cli import main
+from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import ParamError
 from mavcal.mavlink_bridge import ParamClient, connect
 from mavcal.params import files
+from mavcal.params.cli import SESSION_FILES
 from mavcal.params.firmware import firmware
 from mavcal.params.neutral import raw_from_reported, stream_chain
-from mavcal.params.upload import neutralise, restore, upload
-from tests.params.bench import RATES, SPEEDUP, settled_means, tolerance, write_truth
+from mavcal.params.projection import project
+from mavcal.params.upload import neutralise, upload
+from tests.params.bench import RATES, SPEEDUP, TRUTH, settled_means, tolerance, write_truth
 from tests.simbench import run_bench
 
 pytestmark = pytest.mark.timeout(90)
@@ -35,24 +40,32 @@ CALIBRATED = {
         "COMPASS_OFS2_X": -60.0, "COMPASS_DIA2_Z": 1.15, "COMPASS_ODI2_Y": 0.03,
     },
     "px4": {
+        "CAL_MAG0_ROT": 4,  # an int32 early on: restored bytewise in the link-cut test
         "SENS_BOARD_X_OFF": 4.0, "SENS_BOARD_Y_OFF": -3.0, "SENS_BOARD_Z_OFF": 30.0,
         "CAL_ACC0_XOFF": 0.3, "CAL_ACC0_YOFF": -0.2, "CAL_ACC0_ZOFF": 0.5,
         "CAL_ACC0_XSCALE": 1.05, "CAL_ACC0_YSCALE": 0.97, "CAL_ACC0_ZSCALE": 1.1,
         "CAL_ACC1_XOFF": -0.4, "CAL_ACC1_YSCALE": 1.08,
         "CAL_GYRO0_XOFF": 0.01, "CAL_GYRO0_ZOFF": -0.02, "CAL_GYRO1_YOFF": 0.03,
-        "CAL_MAG0_XOFF": 0.08, "CAL_MAG0_XSCALE": 1.1, "CAL_MAG0_XODIAG": 0.05, "CAL_MAG0_ROT": 4,
+        "CAL_MAG0_XOFF": 0.08, "CAL_MAG0_XSCALE": 1.1, "CAL_MAG0_XODIAG": 0.05,
     },
 }  # fmt: skip
 
 
-@pytest.fixture(params=["ardupilot", "px4"])
-def bench(request, tmp_path):
-    with run_bench(truth=write_truth(tmp_path), speedup=SPEEDUP, flavour=request.param) as b:
-        vehicle = connect(b.fc, timeout=10)
-        try:
-            yield request.param, b, vehicle
-        finally:
-            vehicle.close()
+@pytest.fixture(scope="module", params=["ardupilot", "px4"])
+def sim(request, tmp_path_factory):
+    """One bench per flavour for the module; every test connects its own vehicle and reads the state afresh."""
+    with run_bench(truth=write_truth(tmp_path_factory.mktemp("truth")), speedup=SPEEDUP, flavour=request.param) as b:
+        yield request.param, b
+
+
+@pytest.fixture
+def bench(sim):
+    flavour, b = sim
+    vehicle = connect(b.fc, timeout=10)
+    try:
+        yield flavour, b, vehicle
+    finally:
+        vehicle.close()
 
 
 def _chain(flavour, params, sensor, instance, source):
@@ -103,6 +116,7 @@ def test_out_of_range_value_is_refused_before_anything_is_sent(bench, tmp_path):
 
 def test_upload_with_the_link_cut_halfway_restores_the_backup(bench, tmp_path):
     flavour, b, vehicle = bench
+    neutralise(vehicle, tmp_path / "first")  # so that every calibrated value is a change
     # the bridge's own client with short retries, so a dead link is noticed in about a second
     vehicle.params = ParamClient(
         vehicle.link, vehicle.target, lambda: vehicle.identity.param_encoding, attempts=2, timeout=0.5
@@ -126,11 +140,65 @@ def test_upload_with_the_link_cut_halfway_restores_the_backup(bench, tmp_path):
     assert files.read(backup).values == {n: files.canonical(v, vehicle.params.types[n]) for n, v in before.items()}
 
 
-def test_restore_by_hand_puts_the_backup_back(bench, tmp_path):
+def test_cli_uploads_a_session_and_restores_its_backup_by_hand(sim, tmp_path, capsys):
+    flavour, b = sim
+    with connect(b.fc, timeout=10) as vehicle:
+        neutralise(vehicle, tmp_path / "first")  # so that the upload changes every value
+    session = tmp_path / "session"
+    values = CALIBRATED[flavour]
+    (session / "params").mkdir(parents=True)
+    files.write(session / "params" / SESSION_FILES[flavour], values)
+    assert main(["upload", str(session), "--fc", b.fc]) == 0
+    assert f"changed {len(values)} parameters" in capsys.readouterr().out
+    (backup,) = (session / "params").glob("backup-*.params")
+    assert main(["params", "restore", str(backup), "--fc", b.fc]) == 0
+    restored = capsys.readouterr().out
+    saved = files.read(backup).values
+    with connect(b.fc, timeout=10) as vehicle:
+        assert files.diff(saved, vehicle.params.get_many(list(saved))) == []
+    assert f"restored {len(values)} parameters" in restored
+    assert main(["params", "restore", str(tmp_path / "missing.params"), "--fc", b.fc]) == 2  # InputError, no traceback
+
+
+def _truth_fit() -> dict[tuple[str, int], Affine3]:
+    """The perfect fit of the bench's truth: K = M^-1, b = -M^-1 o for every sensor."""
+    truth = tomllib.loads(TRUTH)
+
+    def inverse(m, o) -> Affine3:
+        return Affine3(np.asarray(m, float), np.asarray(o, float)).inverse()
+
+    fit = {}
+    for i, imu in enumerate(truth["imu"]):
+        fit[("acc", i)] = inverse(imu["accel_M"], imu["accel_o"])
+        fit[("gyro", i)] = inverse(np.eye(3), imu["gyro_o"])
+    for i, compass in enumerate(truth["compass"]):
+        fit[("mag", i)] = inverse(compass["M"], compass["o"])
+    return fit
+
+
+def test_projected_fit_uploads_and_the_vehicle_outputs_what_the_projection_predicts(bench, tmp_path):
     flavour, _, vehicle = bench
-    report = upload(vehicle, CALIBRATED[flavour], tmp_path)
-    assert report.post_steps if flavour == "ardupilot" else not report.post_steps
-    restored = restore(vehicle, report.backup)
-    assert sorted(restored) == sorted(report.changed)
-    saved = files.read(report.backup).values
-    assert files.diff(saved, vehicle.params.get_many(list(saved))) == []
+    fit = _truth_fit()
+    with vehicle.record(RATES) as rec:
+        neutral = neutralise(vehicle, tmp_path)
+        raw = settled_means(rec)
+        current = files.read(neutral.backup).values | {n: after for n, (_, after) in neutral.changed.items()}
+        projection = project(flavour, fit, current)
+        report = upload(vehicle, projection.values, tmp_path, current=current)
+        reported = settled_means(rec)
+    assert report.rebooted == bool(projection.reboot) == (flavour == "ardupilot")  # CUST_ROT1 needs a reboot
+    losses = {(loss.sensor, loss.instance): loss for loss in projection.losses}
+    assert "cross-axis" in losses[("acc", 0)].message  # the truth's accel 0 has cross-axis terms
+    for (sensor, i, source), y in reported.items():
+        x = raw[(sensor, i, source)]
+        if flavour == "px4" and sensor == "mag" and source != "HIGHRES_IMU":
+            predicted = x  # PX4's SCALED_IMU mag stays raw
+        else:
+            predicted = projection.held[(sensor, i)].apply(x)
+        assert np.abs(y - predicted).max() < tolerance(sensor, source), (sensor, i, source)
+        if sensor == "acc":  # what remains wrong is within the predicted worst case over all orientations
+            true = fit[(sensor, i)].apply(x)
+            angle = np.degrees(np.arccos(np.clip(y @ true / np.linalg.norm(y) / np.linalg.norm(true), -1, 1)))
+            assert angle <= losses[(sensor, i)].worst_deg + np.degrees(tolerance(sensor, source) / 9.8)
+        if sensor == "gyro":  # offsets are held exactly: at rest the gyro reads zero
+            assert np.abs(y).max() < tolerance(sensor, source)
