@@ -33,6 +33,10 @@ class PlateState:
     joints: np.ndarray  #: (3,) true joint angles (roll, pitch, yaw), rad
     joint_rates: np.ndarray  #: (3,) their rates, rad/s
 
+    def at(self, k: int) -> PlateState:
+        """Sample ``k`` of a batch from :meth:`Plate.states`."""
+        return PlateState(self.r_be[k], self.omega_b[k], self.ring_r_be[k], self.joints[k], self.joint_rates[k])
+
 
 def joint_axis(index: int, axis_error_rad: list[float]) -> np.ndarray:
     """Unit axis of joint ``index`` (0 roll, 1 pitch, 2 yaw) tilted by its two axis errors."""
@@ -60,19 +64,27 @@ class Plate:
 
     def state(self, t: float) -> PlateState:
         """True plate attitude and body rate at simulated time ``t``."""
-        angles, rates = np.empty(3), np.empty(3)
+        return self.states(np.array([t])).at(0)
+
+    def states(self, ts: np.ndarray) -> PlateState:
+        """The same for a batch of times: every field gains a leading axis of len(ts)."""
+        angles, rates = np.empty((len(ts), 3)), np.empty((len(ts), 3))
         for i, (joint, servo) in enumerate(zip(self._joints, self._servos, strict=True)):
-            horn, horn_rate = servo.horn(t)
-            angles[i] = self.joint_angle(joint, horn)
-            rates[i] = joint.direction * horn_rate * _RAD_PER_STEP
+            for row, t in enumerate(np.asarray(ts, dtype=float).tolist()):
+                horn, horn_rate = servo.horn(t)
+                angles[row, i] = self.joint_angle(joint, horn)
+                rates[row, i] = joint.direction * horn_rate * _RAD_PER_STEP
         return self.pose(angles, rates)
 
     def pose(self, angles: np.ndarray, rates: np.ndarray) -> PlateState:
-        """Attitude and body rate for given true joint angles and rates (roll, pitch, yaw)."""
+        """Attitude and body rate for true joint angles and rates (roll, pitch, yaw): (3,) or (N, 3)."""
+        angles, rates = np.asarray(angles, dtype=float), np.asarray(rates, dtype=float)
         a_roll, a_pitch, a_yaw = self._axes
-        r_yaw = Rotation.from_rotvec(a_yaw * angles[2])
-        r_ring = r_yaw * Rotation.from_rotvec(a_pitch * angles[1])
-        r_eb = r_ring * Rotation.from_rotvec(a_roll * angles[0])
-        omega_e = rates[2] * a_yaw + rates[1] * r_yaw.apply(a_pitch) + rates[0] * r_ring.apply(a_roll)
+        r_yaw = Rotation.from_rotvec(angles[..., 2:3] * a_yaw)
+        r_ring = r_yaw * Rotation.from_rotvec(angles[..., 1:2] * a_pitch)
+        r_eb = r_ring * Rotation.from_rotvec(angles[..., 0:1] * a_roll)
+        roll_rate, pitch_rate, yaw_rate = rates[..., 0:1], rates[..., 1:2], rates[..., 2:3]
+        omega_e = yaw_rate * a_yaw + pitch_rate * r_yaw.apply(a_pitch) + roll_rate * r_ring.apply(a_roll)
         r_be = r_eb.inv().as_matrix()
-        return PlateState(r_be, r_be @ omega_e, r_ring.inv().as_matrix(), angles.copy(), rates.copy())
+        omega_b = np.einsum("...ij,...j->...i", r_be, omega_e)
+        return PlateState(r_be, omega_b, r_ring.inv().as_matrix(), angles.copy(), rates.copy())

@@ -245,7 +245,7 @@ def test_bulk_read_and_bulk_write(ideal):
 
 def test_fast_sync_read_and_fast_bulk_read(ideal):
     port, ph = ideal
-    read = dxl.GroupSyncRead(port, ph, 0, 3)  # Model Number(0) and Firmware Version(6)... first 3 bytes
+    read = dxl.GroupSyncRead(port, ph, 0, 3)  # Model Number(0) and a byte of Model Information(2)
     for dxl_id in IDS.values():
         read.addParam(dxl_id)
     assert read.fastSyncRead() == dxl.COMM_SUCCESS
@@ -397,3 +397,21 @@ def test_truth_round_trips_through_toml_and_rejects_bad_values():
     ]:
         with pytest.raises(ValueError, match=named):
             RigTruth.from_dict(bad)
+
+
+def test_batch_of_plate_states_equals_one_by_one():
+    truth = RigTruth.default(np.random.default_rng(2))
+    servos = tuple(XL330(j.id) for j in truth.joints)
+    plate = Plate(truth, servos)
+    for servo in servos:
+        servo.write(64, b"\x01", 0.0)
+        servo.write(112, (60).to_bytes(4, "little"), 0.0)
+        servo.write(116, (2900).to_bytes(4, "little"), 0.0)
+    ts = np.linspace(0.0, 2.0, 41)
+    batch = plate.states(ts)
+    assert batch.r_be.shape == (41, 3, 3) and batch.omega_b.shape == (41, 3)
+    for k, t in enumerate(ts):
+        one = plate.state(t)
+        np.testing.assert_allclose(batch.at(k).r_be, one.r_be, atol=1e-15)
+        np.testing.assert_allclose(batch.at(k).omega_b, one.omega_b, atol=1e-15)
+    assert np.linalg.norm(batch.omega_b[20]) > 0.1  # moving at 1 s
