@@ -414,4 +414,4 @@ def test_batch_of_plate_states_equals_one_by_one():
         one = plate.state(t)
         np.testing.assert_allclose(batch.at(k).r_be, one.r_be, atol=1e-15)
         np.testing.assert_allclose(batch.at(k).omega_b, one.omega_b, atol=1e-15)
-    assert np.linalg.norm(batch.omega_b[20]) > 0.1  # moving at 1 s
+    assert np.linalg.norm(batch.omega_b[10]) > 0.1  # moving at 0.5 s
