@@ -42,6 +42,7 @@ class RigLog:
     moving: np.ndarray  #: (N,) bool, any servo reports moving
     segment: np.ndarray  #: (N,) int
     t_fc: np.ndarray | None = None
+    t_servo: np.ndarray | None = None  #: (N,) s on the servos' own clock (Realtime Tick, unwrapped)
 
     def __len__(self) -> int:
         return len(self.t_host)

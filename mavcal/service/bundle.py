@@ -78,23 +78,24 @@ def read_json(path: Path) -> Any:
         raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
 
 
-def save_rig_log(path: Path, log: RigLog) -> None:
-    arrays = {k: getattr(log, k) for k in ("t_host", "joints", "joint_rates", "moving", "segment")}
-    if log.t_fc is not None:
-        arrays["t_fc"] = log.t_fc
-    np.savez_compressed(path, **arrays)
+def save_rig_log(path: Path, log: RigLog, wall_offset: float) -> None:
+    """Save a rig log; ``wall_offset`` = time.time() - time.monotonic() while it was taken, so that the
+    log can be put on the .tlog's wall-clock stamps when the phase is replayed."""
+    arrays = {k: getattr(log, k) for k in ("t_host", "joints", "joint_rates", "moving", "segment", "t_servo")}
+    np.savez_compressed(path, wall_offset=np.float64(wall_offset), **arrays)
 
 
 def load_rig_log(path: Path) -> RigLog:
+    """The rig log with its host times on the wall clock (as the .tlog of the same phase)."""
     try:
         with np.load(path) as z:
             return RigLog(
-                t_host=z["t_host"],
+                t_host=z["t_host"] + float(z["wall_offset"]),
                 joints=z["joints"],
                 joint_rates=z["joint_rates"],
                 moving=z["moving"],
                 segment=z["segment"],
-                t_fc=z["t_fc"] if "t_fc" in z else None,
+                t_servo=z["t_servo"],
             )
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"{path}: not a readable rig log ({exc})") from exc

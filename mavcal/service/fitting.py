@@ -1,0 +1,101 @@
+"""From one recorded phase to the sensor fits: undo the autopilot's chain, cut segments, fit each sensor.
+
+The session and `mavcal fit` both call :func:`fit_recording` on the same files (the .tlog replayed
+through the bridge's decoding path and the saved rig log), so a refit reproduces the session's result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mavcal.calib import segments
+from mavcal.calib.accel import fit_accel_hybrid
+from mavcal.calib.gyro import fit_gyro
+from mavcal.calib.mag import fit_mag
+from mavcal.calib.results import CalibrationFit, SensorFit
+from mavcal.conventions.frames import G0
+from mavcal.conventions.sensor_model import Affine3
+from mavcal.errors import FitQualityError
+from mavcal.params.neutral import raw_from_reported
+from mavcal.samples import RigLog, Series
+
+MIN_STATIC_POSES = 9
+SINGLE_JOINT_TOL = np.deg2rad(0.5)
+
+
+@dataclass
+class FitInput:
+    """A phase's data as the fits need it: raw series per (sensor, instance), the rig log, the clock map."""
+
+    series: dict[tuple[str, int], Series]
+    rig: RigLog
+    fc_to_host: object
+
+
+def to_raw(series: Series, flavour: str, params: dict[str, float]) -> Series:
+    """The series as the neutral vehicle would have sent it: the int16 truncation undone first (it happens
+    after the autopilot's chain), then the chain inverted exactly."""
+    reported = segments.truncation_corrected(series.xyz, series.quantum)
+    raw = raw_from_reported(flavour, params, series.sensor, series.instance, reported, source=series.source)
+    return replace(series, xyz=raw, quantum=0.0)
+
+
+def fit_recording(
+    data: FitInput,
+    flavour: str,
+    params: dict[str, float],
+    *,
+    gravity: float = G0,
+    field_intensity: float | None = None,
+) -> CalibrationFit:
+    """Fit every accelerometer, gyroscope and compass present in the recording."""
+    raw = {key: to_raw(s, flavour, params) for key, s in data.series.items()}
+    fits: dict[tuple[str, int], SensorFit] = {}
+    warnings: list[str] = []
+    accel_fits = {}
+    for (sensor, inst), series in sorted(raw.items()):
+        if sensor != "acc":
+            continue
+        statics = _statics(data, series)
+        fits[(sensor, inst)] = accel_fits[inst] = fit_accel_hybrid(statics, g=gravity, instance=inst)
+    for (sensor, inst), series in sorted(raw.items()):
+        if sensor != "gyro":
+            continue
+        statics = _statics(data, series)
+        motions = [m for m in segments.find_motions(data.rig, series, statics, data.fc_to_host) if _single_joint(m)]
+        if not motions:
+            raise FitQualityError(f"gyro {inst}: the plan gave no rotations between still poses to fit its scale")
+        fits[(sensor, inst)] = fit_gyro(statics, motions, accel=accel_fits.get(inst), instance=inst)
+    for (sensor, inst), series in sorted(raw.items()):
+        if sensor != "mag" or not np.any(series.xyz):
+            continue
+        statics = _statics(data, series)
+        y = np.array([p.mean for p in statics])
+        cov = np.array([p.cov for p in statics])
+        euler = np.array([p.euler for p in statics])
+        fits[(sensor, inst)] = fit_mag(y, cov, euler, intensity=field_intensity, instance=inst)
+    for fit in fits.values():
+        warnings += [f"{fit.sensor}{fit.instance}: {w}" for w in fit.warnings]
+    return CalibrationFit(fits, tuple(warnings))
+
+
+def _single_joint(motion) -> bool:
+    """Only a motion about one joint has a rig rotation that does not depend on how densely the servos
+    were sampled (its body axis is fixed); moves of several joints at once are left out of the gyro fit."""
+    return int(np.sum(np.abs(motion.joint_delta) > SINGLE_JOINT_TOL)) == 1
+
+
+def _statics(data: FitInput, series: Series) -> list:
+    statics = segments.find_statics(data.rig, series, data.fc_to_host)
+    if len(statics) < MIN_STATIC_POSES:
+        raise FitQualityError(
+            f"{series.sensor} {series.instance} ({series.source}): only {len(statics)} still poses found in the "
+            f"recording, {MIN_STATIC_POSES} needed; check the link rate and the plan"
+        )
+    return statics
+
+
+def affines(fit: CalibrationFit) -> dict[tuple[str, int], Affine3]:
+    return {key: f.affine for key, f in fit.fits.items()}

@@ -1,0 +1,82 @@
+"""One recorded phase of a session (verify_before, calibration, verify_after), read back from the bundle.
+
+The FC data come from the phase's .tlog through the bridge's replay (the same decoding path as live),
+the rig log from its .npz, both on the host's wall clock; so the session and `mavcal fit` see the same data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from mavcal.errors import InputError
+from mavcal.samples import RigLog, Series
+from mavcal.service.bundle import load_rig_log
+
+SENSORS = ("acc", "gyro", "mag")
+
+
+@dataclass
+class Phase:
+    name: str
+    series: dict[tuple[str, int], Series]
+    attitude: tuple[np.ndarray, np.ndarray, np.ndarray]  #: the autopilot's ATTITUDE: t_fc, t_host, euler
+    fc_to_host: Callable[[np.ndarray], np.ndarray]
+    rig: RigLog
+    lost: dict[str, int]
+
+
+def load_phase(bundle: Path, name: str) -> Phase:
+    from mavcal.mavlink_bridge import replay
+
+    tlog, rig_path = bundle / f"{name}.tlog", bundle / f"rig_{name}.npz"
+    if not tlog.exists() or not rig_path.exists():
+        raise InputError(f"{bundle}: the {name} phase is missing ({tlog.name} and {rig_path.name} are needed)")
+    rep = replay(tlog)
+    series = {}
+    for sensor in SENSORS:
+        for instance in range(3):
+            if rep.count(sensor, instance) > 0:
+                series[(sensor, instance)] = rep.series(sensor, instance)
+    if ("acc", 0) not in series:
+        raise InputError(f"{tlog}: no primary accelerometer data")
+    rig = rig_on_fc_clock(load_rig_log(rig_path), series[("acc", 0)])
+    t_fc, _, euler = rep.attitude()
+    return Phase(name, series, (t_fc, t_fc, euler), _identity, rig, rep.lost())
+
+
+def _identity(t: np.ndarray) -> np.ndarray:
+    return np.asarray(t, float)
+
+
+def rig_on_fc_clock(rig: RigLog, series: Series, bins: int = 24) -> RigLog:
+    """The rig log with its times on the FC clock: ``t_host`` := t_fc of each servo sample.
+
+    The servos' own clock (Realtime Tick) and the FC's run at the same rate up to a small drift, so
+    t_fc = offset + (1 + drift) * t_servo. Every FC sample arrives at the host after it was taken, so
+    t_fc - t_servo(at arrival) is at most the offset, and equals it for the promptest arrivals: the
+    line under which all points lie (an upper envelope, robust to a link or a bench that lags) gives
+    offset and drift. Host receive times alone cannot do this when the FC's stream arrives in bursts.
+    """
+    if rig.t_servo is None or len(rig) < 2:
+        raise InputError("the rig log has no servo clock (recorded by an older mavcal?)")
+    inside = (series.t_host >= rig.t_host[0]) & (series.t_host <= rig.t_host[-1])
+    if inside.sum() < bins:
+        raise InputError("the FC's samples do not overlap the rig log in time")
+    t_servo = np.interp(series.t_host[inside], rig.t_host, rig.t_servo)
+    gap = series.t_fc[inside] - t_servo
+    edges = np.linspace(t_servo[0], t_servo[-1], bins + 1)
+    which = np.clip(np.searchsorted(edges, t_servo, side="right") - 1, 0, bins - 1)
+    tops = np.array(
+        [
+            (t_servo[which == k][np.argmax(gap[which == k])], gap[which == k].max())
+            for k in range(bins)
+            if np.any(which == k)
+        ]
+    )
+    drift, offset = np.polyfit(tops[:, 0], tops[:, 1], 1)
+    offset += np.max(tops[:, 1] - (offset + drift * tops[:, 0]))
+    return replace(rig, t_host=offset + (1 + drift) * rig.t_servo, t_fc=offset + (1 + drift) * rig.t_servo)

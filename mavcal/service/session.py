@@ -1,0 +1,359 @@
+"""One calibration, end to end: the job `mavcal calibrate` runs and the fleet and the service repeat.
+
+Order, and why:
+  1. connect the rig and the FC, identify it, back up every parameter (fsynced) before anything changes;
+  2. `verify` maneuvers with the vehicle as it was (the "before" of the autopilot's own ATTITUDE);
+  3. the calibration plan while recording; the vehicle is left as it was, and its own correction chain is
+     inverted exactly (mavcal.params.neutral), so the fit sees the sensor as the FC sends it with its
+     calibration neutral;
+  4. fit (mavcal.calib), project onto what the autopilot can hold, validate, upload (safe: restore on failure);
+  5. `verify` again with the new parameters (the "after"), checked with mavcal's EKF and the autopilot's ATTITUDE.
+Whatever fails, the rig is stopped safely by its context manager and the vehicle's parameters are
+restored from the backup if any had changed.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mavcal import __version__
+from mavcal.conventions.frames import G0
+from mavcal.errors import (
+    LinkError,
+    MavcalError,
+    RigError,
+    UserAbort,
+    VerificationError,
+)
+from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
+from mavcal.service.phase import Phase, load_phase
+
+Progress = Callable[[dict], None]
+
+#: streams recorded in every phase, in Hz (HIGHRES_IMU gives float accel/gyro for the primary IMU)
+RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
+#: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
+DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
+
+
+@dataclass
+class CalibrateOptions:
+    fc: str
+    rig: str | None = None
+    rig_config: Path | None = None
+    plan: str = "fast"
+    autopilot: str = "auto"
+    upload: bool = True
+    out: Path | None = None
+    fc_sysid: int | None = None
+    expected_uid: int | None = None
+    thresholds: dict[str, float] = field(default_factory=dict)
+    gravity: float = G0  #: local gravity magnitude, m/s² (the autopilots assume standard gravity)
+    field_intensity: float | None = None  #: local field intensity, gauss (None: keep the compass's own scale)
+
+
+@dataclass
+class SessionResult:
+    ok: bool
+    exit_code: int
+    error: str | None
+    bundle: Path
+    identity: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
+    params: dict[str, float] = field(default_factory=dict)
+    backup: dict[str, float] = field(default_factory=dict)
+    verification: dict = field(default_factory=dict)
+    restored: bool = False
+
+    def verdict(self) -> dict:
+        """What --json prints: everything but the (large) parameter backup."""
+        d = self.to_dict()
+        d.pop("backup")
+        return d
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["bundle"] = str(self.bundle)
+        return d
+
+
+class _Emitter:
+    def __init__(self, progress: Progress | None, stop: threading.Event | None) -> None:
+        self.progress = progress
+        self.stop = stop
+        self.phase = "connect"
+
+    def __call__(self, phase: str | None = None, **event: Any) -> None:
+        if self.stop is not None and self.stop.is_set():
+            raise UserAbort("stopped on request")
+        if phase:
+            self.phase = phase
+        if self.progress is not None:
+            self.progress({"phase": self.phase, **event})
+
+
+def calibrate(
+    opts: CalibrateOptions, progress: Progress | None = None, stop: threading.Event | None = None
+) -> SessionResult:
+    """Run one calibration. Failures come back in the result (ok False, exit_code, error); only a
+    user abort (Ctrl-C or ``stop``) raises, as UserAbort, after the rig and the vehicle are safe."""
+    bundle = new_session_dir(opts.out)
+    result = SessionResult(ok=False, exit_code=1, error=None, bundle=bundle)
+    emit = _Emitter(progress, stop)
+    try:
+        _Session(opts, bundle, result, emit).run()
+        result.ok, result.exit_code = True, 0
+    except UserAbort as exc:
+        result.error, result.exit_code = str(exc) or "interrupted", UserAbort.exit_code
+        _write_result(bundle, result)
+        raise
+    except KeyboardInterrupt as exc:
+        result.error, result.exit_code = "interrupted (Ctrl-C)", UserAbort.exit_code
+        _write_result(bundle, result)
+        raise UserAbort(result.error + _restored_note(result)) from exc
+    except MavcalError as exc:
+        result.error, result.exit_code = str(exc) + _restored_note(result), exc.exit_code
+    _write_result(bundle, result)
+    return result
+
+
+def _restored_note(result: SessionResult) -> str:
+    return "; the vehicle's parameters were restored from the backup" if result.restored else ""
+
+
+def _write_result(bundle: Path, result: SessionResult) -> None:
+    write_json(bundle / "result.json", result.verdict())
+
+
+class _Session:
+    """The state of one run; methods are the phases, in the order of the module docstring."""
+
+    def __init__(self, opts: CalibrateOptions, bundle: Path, result: SessionResult, emit: _Emitter) -> None:
+        self.opts = opts
+        self.bundle = bundle
+        self.result = result
+        self.emit = emit
+        self.thresholds = {**DEFAULT_THRESHOLDS, **opts.thresholds}
+        self.changed = False  #: any parameter written since the backup
+        self.shortfalls: dict[str, list[str]] = {}
+
+    # -- the whole job ------------------------------------------------------------------------------
+    def run(self) -> None:
+        from mavcal.mavlink_bridge import connect
+        from mavcal.rig import plans
+        from mavcal.rig.runner import Rig
+
+        rig_config = self._rig_config()
+        plan = plans.resolve(self.opts.plan)
+        verify = plans.verify_plan()
+        self.emit("connect")
+        with Rig(rig_config) as rig:
+            vehicle = connect(self.opts.fc, sysid=self.opts.fc_sysid, timeout=15.0)
+            try:
+                self._identify(vehicle, rig_config, plan)
+                try:
+                    before = self._record(vehicle, rig, verify, "verify_before")
+                    calib = self._record(vehicle, rig, plan, "calibration")
+                    fit = self._fit(calib)
+                    projection = self._project(fit)
+                    if self.opts.upload:
+                        self._upload(vehicle, projection)
+                    after = self._record(vehicle, rig, verify, "verify_after")
+                    self._verify(fit, projection, before, after)
+                except BaseException:
+                    self._restore(vehicle)
+                    raise
+            finally:
+                vehicle.close()
+
+    # -- phases -------------------------------------------------------------------------------------
+    def _rig_config(self):
+        from mavcal.rig import config as rig_config
+
+        if self.opts.rig_config is not None:
+            return rig_config.load(self.opts.rig_config)
+        if self.opts.rig is None:
+            raise RigError("no rig given: --rig PORT or --rig-config FILE")
+        return rig_config.RigConfig().with_port(self.opts.rig)
+
+    def _identify(self, vehicle, rig_config, plan) -> None:
+        from mavcal.rig import plans
+
+        ident = vehicle.identity
+        self.result.identity = ident.to_dict()
+        if self.opts.autopilot != "auto" and ident.autopilot != self.opts.autopilot:
+            raise LinkError(f"expected a {self.opts.autopilot} autopilot on {self.opts.fc}, found {ident.autopilot}")
+        if self.opts.expected_uid is not None and ident.uid != self.opts.expected_uid:
+            raise LinkError(f"expected FC uid {self.opts.expected_uid:#x}, found {ident.uid:#x} on {self.opts.fc}")
+        self.flavour = ident.autopilot
+        self.emit("backup")
+        self.backup = vehicle.params.fetch_all()
+        self.types = dict(vehicle.params.types)
+        self.result.backup = self.backup
+        from mavcal.params.upload import write_backup
+
+        self.backup_path = write_backup(self.bundle / "params", self.backup, self.types, ident.sysid, ident.compid)
+        write_json(
+            self.bundle / "manifest.json",
+            {
+                "mavcal_version": __version__,
+                "created": dt.datetime.now(dt.UTC).isoformat(),
+                "identity": self.result.identity,
+                "fc": self.opts.fc,
+                "backup": self.backup_path.relative_to(self.bundle),
+                "rig_config": rig_config.to_toml(),
+                "plan": plan.name,
+                "plan_segments": plans.to_dict(plan),
+                "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(self.opts).items()},
+            },
+        )
+
+    def _record(self, vehicle, rig, plan, name: str) -> Phase:
+        self.emit(name, segment=0, segments=len(plan.segments))
+        rec = vehicle.record(RATES, tlog=self.bundle / f"{name}.tlog")
+        try:
+            if not _has_imu(rec):
+                report = "; ".join(str(s) for s in rec.rate_report() if not s.ok)
+                raise LinkError(f"the FC sent no IMU data after the stream requests ({report or 'no answer'})")
+
+            def on_progress(event: dict) -> None:
+                rest = {k: v for k, v in event.items() if k not in ("phase", "samples")}
+                self.emit(name, **rest, step=event.get("phase", ""), samples=rec.count("acc", 0))
+
+            log = rig.run(plan, fc_samples=lambda: rec.count("acc", 0), on_progress=on_progress)
+            self.shortfalls[name] = [str(s) for s in rec.rate_report() if not s.ok]
+        finally:
+            rec.stop()
+        save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
+        return load_phase(self.bundle, name)
+
+    def _fit(self, phase: Phase):
+        self.emit("fit")
+        fit = fit_phase(phase, self.flavour, self.backup, self.opts)
+        self.result.calibration = calibration_json(fit, self.flavour, phase)
+        return fit
+
+    def _project(self, fit):
+        from mavcal.params.projection import project
+        from mavcal.params.validate import validate
+
+        self.emit("project")
+        projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
+        validate(self.flavour, projection.values, self.backup)
+        self.result.params = projection.values
+        self.result.calibration["projection"] = {
+            "values": projection.values,
+            "reboot": list(projection.reboot),
+            "losses": [
+                {"sensor": loss.sensor, "instance": loss.instance, "worst_deg": loss.worst_deg, "message": loss.message}
+                for loss in projection.losses
+            ],
+            "notes": list(projection.notes),
+        }
+        write_json(self.bundle / "calibration.json", self.result.calibration)
+        from mavcal.params import files
+
+        (self.bundle / "params").mkdir(exist_ok=True)
+        merged = {**self.backup, **projection.values}
+        only = {n: merged[n] for n in projection.values}
+        for fmt, fname in (
+            ("mission_planner", "ardupilot.param"),
+            ("mavproxy", "ardupilot.parm"),
+            ("qgc", "px4.params"),
+            ("json", "params.json"),
+        ):
+            files.write(self.bundle / "params" / fname, only, fmt, types=self.types)
+        return projection
+
+    def _upload(self, vehicle, projection) -> None:
+        from mavcal.params.upload import upload
+
+        self.emit("upload")
+        self.changed = True
+        report = upload(vehicle, projection.values, self.bundle)
+        self.result.calibration["upload"] = {
+            "changed": {n: list(v) for n, v in report.changed.items()},
+            "rebooted": report.rebooted,
+            "post_steps": list(report.post_steps),
+            "notes": list(report.notes),
+        }
+        write_json(self.bundle / "calibration.json", self.result.calibration)
+
+    def _restore(self, vehicle) -> None:
+        if not self.changed:
+            return
+        from mavcal.params.upload import restore
+
+        try:
+            restore(vehicle, self.backup)
+            self.result.restored = True
+        except MavcalError as exc:
+            self.result.error = (
+                f"restoring the backup failed too ({exc}); restore by hand: mavcal params restore "
+                f"{self.backup_path} --fc {self.opts.fc}"
+            )
+
+    def _verify(self, fit, projection, before: Phase, after: Phase) -> None:
+        from mavcal.service.verification import verify
+
+        self.emit("verify")
+        verification = verify(fit, projection, before, after, self.flavour, self.backup, self.bundle)
+        self.result.verification = verification
+        write_json(self.bundle / "verification.json", verification)
+        worst = verification["after_worst"]
+        if worst["rms_deg"] > self.thresholds["verify_rms_deg"] or worst["max_deg"] > self.thresholds["verify_max_deg"]:
+            raise VerificationError(
+                f"attitude error after calibration {worst['rms_deg']:.2f} deg RMS / {worst['max_deg']:.2f} deg max "
+                f"exceeds {self.thresholds['verify_rms_deg']} / {self.thresholds['verify_max_deg']} deg"
+            )
+
+
+def _has_imu(rec) -> bool:
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        if rec.count("acc", 0) > 0:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def fit_phase(phase: Phase, flavour: str, params: dict[str, float], opts: CalibrateOptions):
+    from mavcal.service.fitting import FitInput, fit_recording
+
+    data = FitInput(phase.series, phase.rig, phase.fc_to_host)
+    return fit_recording(data, flavour, params, gravity=opts.gravity, field_intensity=opts.field_intensity)
+
+
+def calibration_json(fit, flavour: str, phase: Phase) -> dict:
+    """calibration.json's sensors part (README.md documents the schema)."""
+    sensors = {}
+    for (sensor, inst), f in sorted(fit.fits.items()):
+        d = f.to_dict()
+        d["source"] = phase.series[(sensor, inst)].source
+        sensors[f"{sensor}{inst}"] = d
+    return {"autopilot": flavour, "sensors": sensors, "warnings": list(fit.warnings)}
+
+
+def refit(session: Path) -> Path:
+    """`mavcal fit SESSION`: the calibration phase refitted from the bundle's own recordings."""
+    from mavcal.params import files
+    from mavcal.service.bundle import read_json
+
+    manifest = read_json(session / "manifest.json")
+    backup = files.read(session / manifest["backup"]).values
+    opts = CalibrateOptions(fc=manifest["fc"], **{k: manifest["options"][k] for k in ("gravity", "field_intensity")})
+    phase = load_phase(session, "calibration")
+    fit = fit_phase(phase, manifest["identity"]["autopilot"], backup, opts)
+    calibration = calibration_json(fit, manifest["identity"]["autopilot"], phase)
+    old = read_json(session / "calibration.json") if (session / "calibration.json").exists() else {}
+    for kept in ("projection", "upload"):
+        if kept in old:
+            calibration[kept] = old[kept]
+    write_json(session / "calibration.json", calibration)
+    return session / "calibration.json"

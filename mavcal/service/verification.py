@@ -1,0 +1,112 @@
+"""The attitude check of the paper's section IV, before and after, against the rig's encoders.
+
+Each maneuver of the `verify` plan (level -> roll/pitch/yaw of 15, 30, -30 deg -> level, twice) is
+scored for several attitude sources: the autopilot's own ATTITUDE and mavcal's EKF on the sensors as
+the FC sent them (before; after, i.e. what the autopilot now holds) and with the full fit applied.
+Heading is aligned first on the opening level pose: the rig's yaw zero is not magnetic north.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mavcal.rig import plans
+from mavcal.service.phase import Phase
+
+AXES = ("roll", "pitch", "yaw")
+
+
+def maneuvers(phase: Phase) -> list[tuple[str, int, np.ndarray]]:
+    """(name, moved axis, rig sample indices) per maneuver: a pose segment and the return to level."""
+    plan = plans.verify_plan()
+    seg = np.asarray(phase.rig.segment)
+    out = []
+    count: dict[str, int] = {}
+    for i, s in enumerate(plan.segments):
+        angles = np.rad2deg(np.asarray(s.euler))
+        if i == 0 or not np.any(np.abs(angles) > 1e-6):
+            continue
+        axis = int(np.argmax(np.abs(angles)))
+        base = f"{AXES[axis]} {angles[axis]:+.0f} deg"
+        count[base] = count.get(base, 0) + 1
+        idx = np.flatnonzero((seg == i) | (seg == i + 1))
+        if idx.size:
+            out.append((f"{base} #{count[base]}", axis, idx))
+    return out
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def errors(t_est: np.ndarray, euler_est: np.ndarray, phase: Phase) -> dict:
+    """Per maneuver error statistics of an attitude estimate (times on the rig log's clock)."""
+    rig = phase.rig
+    ref = np.asarray(rig.joints, float)
+    est = np.column_stack([np.interp(rig.t_host, t_est, np.unwrap(euler_est[:, k])) for k in range(3)])
+    err = _wrap(est - ref)
+    level = np.asarray(rig.segment) == 0
+    if np.any(level):
+        err[:, 2] = _wrap(err[:, 2] - np.median(err[level, 2]))
+    inside = (rig.t_host >= t_est[0]) & (rig.t_host <= t_est[-1])
+    result = []
+    for name, axis, idx in maneuvers(phase):
+        idx = idx[inside[idx]]
+        if idx.size == 0:
+            continue
+        e = np.rad2deg(err[idx])
+        others = [k for k in range(3) if k != axis]
+        result.append(
+            {
+                "name": name,
+                "rms_deg": float(np.sqrt(np.mean(e**2))),
+                "max_deg": float(np.max(np.abs(e))),
+                "rms_axis_deg": np.sqrt(np.mean(e**2, axis=0)).tolist(),
+                "max_axis_deg": np.max(np.abs(e), axis=0).tolist(),
+                "cross_axis_max_deg": float(np.max(np.abs(e[:, others]))),
+            }
+        )
+    return {"maneuvers": result, **_worst(result)}
+
+
+def _worst(per: list[dict]) -> dict:
+    if not per:
+        return {"rms_deg": float("nan"), "max_deg": float("nan")}
+    return {"rms_deg": max(m["rms_deg"] for m in per), "max_deg": max(m["max_deg"] for m in per)}
+
+
+def autopilot_errors(phase: Phase) -> dict:
+    _, t_host, euler = phase.attitude
+    if len(t_host) < 2:
+        return {"maneuvers": [], "rms_deg": float("nan"), "max_deg": float("nan"), "note": "no ATTITUDE received"}
+    return errors(np.asarray(t_host), np.asarray(euler), phase)
+
+
+def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: dict, bundle: Path) -> dict:
+    """verification.json: per source and maneuver the error statistics; ``after_worst`` decides pass/fail."""
+    from mavcal.service.attitude_check import ekf_attitude
+
+    new_params = {**backup, **projection.values}
+    sources = {
+        "autopilot_before": autopilot_errors(before),
+        "autopilot_after": autopilot_errors(after),
+        "ekf_before": errors(*ekf_attitude(before, None, flavour, backup), before),
+        "ekf_after": errors(*ekf_attitude(after, None, flavour, new_params), after),
+        "ekf_full_fit": errors(*ekf_attitude(after, fit, flavour, new_params), after),
+    }
+    names = [m["name"] for m in sources["ekf_after"]["maneuvers"]]
+    table = []
+    for k, name in enumerate(names):
+        row = {"name": name}
+        for label, s in sources.items():
+            if k < len(s["maneuvers"]):
+                row[label] = s["maneuvers"][k]
+        table.append(row)
+    worst = sources["ekf_after"]
+    return {
+        "maneuvers": table,
+        "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
+        "after_worst": {"rms_deg": worst["rms_deg"], "max_deg": worst["max_deg"]},
+    }
