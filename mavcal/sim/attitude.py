@@ -2,7 +2,8 @@
 
 It stands in for the EKF so that uploaded calibration parameters change ATTITUDE as on a real
 autopilot. Gravity and the horizontal field direction pull the gyro integration; an integral term
-learns the remaining gyro bias. The earth field reference is the truth's (the real FC gets it from
+learns the remaining gyro bias; ki = kp²/4 makes the loop critically damped (time constant
+2/kp s, no slow bias mode). The earth field reference is the truth's (the real FC gets it from
 its world magnetic model). Plain floats: it runs once per firmware loop, where numpy calls cost more
 than the arithmetic.
 """
@@ -16,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 
 class Mahony:
-    def __init__(self, field_ned: np.ndarray, kp: float = 1.0, ki: float = 0.02, kp_mag: float = 0.5) -> None:
+    def __init__(self, field_ned: np.ndarray, kp: float = 1.0, ki: float = 0.25, kp_mag: float = 1.0) -> None:
         mx, my, _ = (float(v) for v in field_ned)
         h = math.hypot(mx, my) or 1.0
         self.ref_n, self.ref_e = mx / h, my / h  # horizontal field direction in NED

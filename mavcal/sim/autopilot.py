@@ -59,10 +59,10 @@ class Stream:
 
 
 class Autopilot:
-    def __init__(self, truth: Truth, firmware: Firmware, plate, link: UdpLink, rng) -> None:
+    def __init__(self, truth: Truth, firmware: Firmware, rig, link: UdpLink, rng) -> None:
         self.truth = truth
         self.fw = firmware
-        self.plate = PlateSampler(plate)
+        self.plate = PlateSampler(rig)
         self.link = link
         self.rng = rng
         self.dt = 1.0 / truth.fc.loop_hz
@@ -157,14 +157,13 @@ class Autopilot:
         for j, t in enumerate(ts.tolist()):
             if t < self.t_boot:
                 continue
-            self.ahrs.update(a0[j], g0[j], m0[j], self.dt)
             if not self.up:
-                if t >= self.t_up and self.gyro_cal is None:
-                    self.up = True
-                    self.next_heartbeat = t
-                    self._text(t, 6, f"{self.fw.vehicle_name} V{self.truth.fc.firmware} (mavcal sim)")
-                else:
+                if t < self.t_up or self.gyro_cal is not None:
                     continue
+                self.up = True  # boot done: the estimator starts on calibrated gyros, the link wakes up
+                self.next_heartbeat = t
+                self._text(t, 6, f"{self.fw.vehicle_name} V{self.truth.fc.firmware} (mavcal sim)")
+            self.ahrs.update(a0[j], g0[j], m0[j], self.dt)
             self.latest = (batch, j, t)
             if t >= self.next_heartbeat:
                 self.next_heartbeat += 1.0

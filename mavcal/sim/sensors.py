@@ -15,50 +15,49 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
+from mavcal.sim.plate import joint_axis
 from mavcal.sim.truth import Compass, Imu
+from mavcal.sim.xl330 import STEPS_PER_REV
+
+RAD_PER_STEP = 2 * math.pi / STEPS_PER_REV
 
 
 class PlateSampler:
-    """The plate's truth at every firmware sample, from states taken every ``1/rate_hz`` s.
+    """The plate's exact truth at every firmware sample, for a whole batch at once.
 
-    Evaluating the plate costs about half a millisecond, too much for 400 Hz at a speed-up, so it is
-    sampled at 50 Hz and interpolated: attitudes by Slerp (exact for one joint turning at a constant
-    rate), the body rate linearly (exact for the servos' trapezoidal profiles between their corners).
-    A plate that stands still between two states is reproduced exactly.
+    Plate.state() builds three scipy Rotations per call (about a millisecond), too slow for 400 Hz at
+    a speed-up; this takes the same horn angles from the servos and runs the gimbal kinematics of
+    mavcal.sim.plate vectorised over the batch. tests/sim/test_sensors.py holds it to Plate.state().
     """
 
-    def __init__(self, plate, rate_hz: float = 50.0) -> None:
-        self.plate = plate
-        self.step = 1.0 / rate_hz
-        self._t: list[float] = []
-        self._states: list = []
-
-    def _state_at(self, k: int):
-        t = k * self.step
-        if self._t and self._t[-1] == t:
-            return self._states[-1]
-        return t, self.plate.state(t)
+    def __init__(self, rig) -> None:
+        self.joints = rig.truth.joints  # (roll, pitch, yaw), as rig.servos
+        self.servos = rig.servos
+        self.plate = rig.plate
+        self.axes = [joint_axis(i, j.axis_error_rad) for i, j in enumerate(self.joints)]
 
     def __call__(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N,3,3) R_BE, (N,3) omega_B and (N,3,3) ring attitude at the simulated times ``ts``."""
-        k0, k1 = int(np.floor(ts[0] / self.step)), int(np.floor(ts[-1] / self.step)) + 1
-        knots = [self._state_at(k) for k in range(k0, k1 + 1)]
-        self._t, self._states = [knots[-1][0]], [knots[-1]]
-        tk = np.array([t for t, _ in knots])
-        states = [s for _, s in knots]
-        r = np.stack([s.r_be for s in states])
-        ring = np.stack([s.ring_r_be for s in states])
-        w = np.stack([s.omega_b for s in states])
-        omega = np.stack([np.interp(ts, tk, w[:, i]) for i in range(3)], axis=1)
-        return self._slerp(tk, r, ts), omega, self._slerp(tk, ring, ts)
-
-    @staticmethod
-    def _slerp(tk: np.ndarray, mats: np.ndarray, ts: np.ndarray) -> np.ndarray:
-        if np.all(mats == mats[0]):
-            return np.broadcast_to(mats[0], (len(ts), 3, 3))
-        return Slerp(tk, Rotation.from_matrix(mats))(ts).as_matrix()
+        n = len(ts)
+        angles, rates = np.empty((n, 3)), np.empty((n, 3))
+        for i, (joint, servo) in enumerate(zip(self.joints, self.servos, strict=True)):
+            k = joint.direction * RAD_PER_STEP
+            start = servo._motion.start
+            for row, t in enumerate(ts.tolist()):
+                horn, horn_rate = servo.horn(t)
+                angles[row, i] = self.plate.joint_angle(joint, horn)
+                # a batch looks up to one host tick into the past; a goal written meanwhile has
+                # replaced the servo's motion, whose first segment reports its speed before it starts
+                rates[row, i] = k * horn_rate if t >= start else 0.0
+        a_roll, a_pitch, a_yaw = self.axes
+        r_yaw = Rotation.from_rotvec(angles[:, 2:3] * a_yaw)
+        r_ring = r_yaw * Rotation.from_rotvec(angles[:, 1:2] * a_pitch)
+        r_eb = r_ring * Rotation.from_rotvec(angles[:, 0:1] * a_roll)
+        omega_e = rates[:, 2:3] * a_yaw + rates[:, 1:2] * r_yaw.apply(a_pitch) + rates[:, 0:1] * r_ring.apply(a_roll)
+        r_be = r_eb.inv().as_matrix()
+        return r_be, np.einsum("nij,nj->ni", r_be, omega_e), r_ring.inv().as_matrix()
 
 
 class ImuModel:

@@ -58,7 +58,7 @@ def run(
     clock = SimClock(speedup)
     link = UdpLink(mavlink, truth.link, rng)
     rig = RigEmulator(clock, rig_truth, serial_link)
-    autopilot = Autopilot(truth, FLAVOURS[flavour](truth, state), rig.plate, link, rng)
+    autopilot = Autopilot(truth, FLAVOURS[flavour](truth, state), rig, link, rng)
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -1,0 +1,47 @@
+"""ATTITUDE comes from the FC's own filter on its corrected sensors: it follows the rig, and it is off
+exactly by what the uncalibrated accelerometer makes it believe."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from simbench import run_bench
+
+from mavcal.conventions.frames import r_be
+from mavcal.sim.truth import Truth
+from sim.fc_client import RigDriver, collect, connect, drain, mavlink, set_rate, write_truth
+
+SPEEDUP = 5
+
+
+def believed_roll_pitch(truth: Truth, euler_deg) -> tuple[float, float]:
+    """Roll and pitch (deg) that the stock-calibrated primary accelerometer implies at rest."""
+    imu = truth.imu[0]
+    f = r_be(np.radians(euler_deg)) @ [0.0, 0.0, -truth.earth.gravity]
+    a = (np.asarray(imu.accel_M) @ f + imu.accel_o - 0.001) * 1.001
+    return math.degrees(math.atan2(-a[1], -a[2])), math.degrees(math.atan2(a[0], math.hypot(a[1], a[2])))
+
+
+def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
+    truth = Truth.default()
+    truth.rig = {}  # an ideal rig: the commanded joint angles are the true attitude
+    with run_bench(truth=write_truth(tmp_path, truth), speedup=SPEEDUP) as bench:
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_ATTITUDE, 50) == mavlink.MAV_RESULT_ACCEPTED
+        rig = RigDriver(bench.serial)
+        try:
+            level = collect(conn, "ATTITUDE", 5)[-1]
+            reached = rig.move(30.0, 0.0, 0.0)
+            time.sleep(3.0 / SPEEDUP)  # the filter's time constant is 1 simulated s
+            drain(conn)
+            rolled = collect(conn, "ATTITUDE", 5)[-1]
+        finally:
+            rig.close()
+    for msg, pose in ((level, (0.0, 0.0, 0.0)), (rolled, reached)):
+        roll, pitch = believed_roll_pitch(truth, pose)
+        assert math.degrees(msg.roll) == pytest.approx(roll, abs=0.5)
+        assert math.degrees(msg.pitch) == pytest.approx(pitch, abs=0.5)
+    assert math.degrees(rolled.roll - level.roll) == pytest.approx(30.0, abs=3.0)  # errors of a few deg

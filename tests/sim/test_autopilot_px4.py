@@ -1,0 +1,94 @@
+"""The PX4 flavour: identity, bytewise parameter encoding, type checks and its own formulas."""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+
+import pytest
+from simbench import run_bench
+
+from mavcal.conventions.frames import G0
+from mavcal.sim.truth import Truth
+from sim.fc_client import (
+    collect,
+    command,
+    connect,
+    drain,
+    mavlink,
+    param_read,
+    param_set,
+    set_rate,
+    wait_for,
+    write_truth,
+)
+
+SPEEDUP = 5
+INT32, REAL32 = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def as_int(value: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+def as_float(value: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory):
+    truth = Truth.ideal()
+    path = write_truth(tmp_path_factory.mktemp("px4"), truth)
+    with run_bench(truth=path, speedup=SPEEDUP, flavour="px4") as bench:
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_SCALED_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        yield truth, conn
+
+
+def settled(conn, kind: str):
+    time.sleep(0.3 / SPEEDUP)
+    drain(conn)
+    return collect(conn, kind, 3)[-1]
+
+
+def test_identifies_as_px4_with_bytewise_params(px4):
+    truth, conn = px4
+    heartbeat = wait_for(conn, "HEARTBEAT")
+    assert heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    command(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    version = wait_for(conn, "AUTOPILOT_VERSION")
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    device = param_read(conn, "CAL_ACC0_ID")
+    assert device.param_type == INT32 and as_int(device.param_value) == truth.imu[0].accel_id
+    assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 50) == mavlink.MAV_RESULT_DENIED  # no RAW_IMU stream
+
+
+def test_a_type_mismatch_gets_no_reply(px4):
+    _, conn = px4
+    assert param_set(conn, "CAL_ACC0_XOFF", 0.3, INT32, timeout=1.0) == []
+    assert param_set(conn, "SENS_BOARD_ROT", 8.0, REAL32, timeout=1.0) == []
+    assert param_set(conn, "NO_SUCH_PARAM", 1.0, REAL32, timeout=1.0) == []
+
+
+def test_accel_offset_and_board_rotation_follow_px4s_formula(px4):
+    _, conn = px4
+    echo = param_set(conn, "CAL_ACC0_XOFF", 0.3, REAL32)
+    assert [e.param_id for e in echo] == ["CAL_ACC0_XOFF"] and echo[0].param_value == pytest.approx(0.3)
+    msg = settled(conn, "SCALED_IMU")
+    assert msg.xacc == math.trunc(-0.3 * 1000 / G0)  # y = R diag(scale) (x - off), level: x = 0
+    echo = param_set(conn, "SENS_BOARD_ROT", as_float(8), INT32)  # ROTATION_ROLL_180, bytewise
+    assert as_int(echo[0].param_value) == 8 and echo[0].param_type == INT32
+    rotated = settled(conn, "SCALED_IMU")
+    param_set(conn, "SENS_BOARD_ROT", as_float(0), INT32)
+    assert (rotated.xacc, rotated.zacc) == (msg.xacc, -msg.zacc)
+
+
+def test_scaled_imu_mag_is_raw_and_highres_mag_calibrated(px4):
+    _, conn = px4
+    scaled, highres = settled(conn, "SCALED_IMU"), settled(conn, "HIGHRES_IMU")
+    param_set(conn, "CAL_MAG0_XOFF", 0.1, REAL32)
+    scaled2, highres2 = settled(conn, "SCALED_IMU"), settled(conn, "HIGHRES_IMU")
+    assert scaled2.xmag == scaled.xmag
+    assert highres2.xmag - highres.xmag == pytest.approx(-0.1, abs=1e-6)

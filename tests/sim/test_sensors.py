@@ -1,0 +1,83 @@
+"""The sim's forward models and filters against independent references (no ports needed)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import butter, lfilter
+
+from mavcal.conventions.frames import r_be
+from mavcal.sim.attitude import Mahony
+from mavcal.sim.clock import SimClock
+from mavcal.sim.rig_emulator import RigEmulator
+from mavcal.sim.rig_truth import RigTruth
+from mavcal.sim.sensors import LowPass, PlateSampler
+from mavcal.sim.truth import Earth
+
+
+def test_batch_plate_equals_plate_state_while_moving():
+    truth = RigTruth.default(np.random.default_rng(5))  # axis errors, offsets, backlash, nonlinearity
+    clock = SimClock(1.0)
+    rig = RigEmulator(clock, truth)
+    try:
+        for servo, goal in zip(rig.servos, (2400, 1800, 3000), strict=True):
+            servo.write(64, bytes([1]), clock.now())  # Torque Enable
+            servo.write(116, goal.to_bytes(4, "little"), clock.now())  # Goal Position
+        ts = np.linspace(0.0, 1.5, 61) + clock.now()
+        r, w, ring = PlateSampler(rig)(ts)
+        for k, t in enumerate(ts):
+            s = rig.plate.state(t)
+            assert np.allclose(r[k], s.r_be, atol=1e-12)
+            assert np.allclose(w[k], s.omega_b, atol=1e-12)
+            assert np.allclose(ring[k], s.ring_r_be, atol=1e-12)
+        assert np.ptp(w[:, 0]) > 0.1  # it really moved
+    finally:
+        rig.stop()
+
+
+def test_firmware_low_pass_is_the_20hz_butterworth():
+    x = np.random.default_rng(0).normal(size=(800, 3))
+    x[0] = 0.0  # start from rest: scipy's filter starts with an empty delay line
+    lp = LowPass(20.0, 400.0)
+    y = np.vstack([lp(x[:7]), lp(x[7:300]), lp(x[300:])])  # batches of any size
+    b, a = butter(2, 20.0, fs=400.0)
+    assert np.max(np.abs(y - lfilter(b, a, x, axis=0))) < 1e-12
+
+
+def test_low_pass_starts_settled_on_a_constant():
+    lp = LowPass(20.0, 400.0)
+    c = np.tile([1.5, -2.0, 9.81], (50, 1))
+    assert np.allclose(lp(c), c, atol=1e-12)
+
+
+@pytest.mark.parametrize("euler_deg", [(0, 0, 0), (30, 0, 0), (10, -20, 60), (-45, 30, -150)])
+def test_attitude_filter_converges_to_the_true_attitude(euler_deg):
+    earth = Earth()
+    r = r_be(np.radians(euler_deg))
+    acc, mag = tuple(r @ [0, 0, -earth.gravity]), tuple(r @ earth.field_ned)
+    ahrs = Mahony(earth.field_ned)
+    ahrs.update(acc, (0.0, 0.0, 0.0), mag, 0.0025)
+    assert np.degrees(ahrs.euler()) == pytest.approx(euler_deg, abs=1e-9)  # initialised exactly
+    ahrs.q = [math.cos(0.1), math.sin(0.1), 0.0, 0.0]  # knock it 11 deg off in roll
+    for _ in range(8000):
+        ahrs.update(acc, (0.0, 0.0, 0.0), mag, 0.0025)
+    assert np.degrees(ahrs.euler()) == pytest.approx(euler_deg, abs=0.5)
+
+
+def test_body_rate_integrates_to_the_move_even_when_sampled_after_the_goal_was_written():
+    clock = SimClock(1.0)
+    rig = RigEmulator(clock, RigTruth.from_dict({}))
+    try:
+        roll = rig.servos[0]
+        t_write = clock.now() + 0.05
+        roll.write(64, bytes([1]), t_write)
+        roll.write(116, (2048 + 341).to_bytes(4, "little"), t_write)  # +29.97 deg, unlimited profile
+        dt = 1e-5
+        ts = np.arange(t_write - 0.02, t_write + 0.2, dt)  # starts in the past of the write
+        _, w, _ = PlateSampler(rig)(ts)
+        moved = math.degrees(np.sum(w[:, 0]) * dt)
+        assert moved == pytest.approx(341 * 360 / 4096, abs=0.01)
+    finally:
+        rig.stop()
