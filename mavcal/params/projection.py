@@ -318,6 +318,8 @@ def project(
             b.mag_ardupilot(i, k, truth)
         else:
             b.mag_px4(i, k, truth)
+    if flavour == "ardupilot" and "COMPASS_MOTCT" in current and any(s == "mag" for s, _ in fit):
+        b.values["COMPASS_MOTCT"] = float(current["COMPASS_MOTCT"])  # neutralising turned it off: put it back
     merged = b.merged
     held = {key: fw.chain(merged, *key) for key in fit}
     counts = {s: sum(1 for (t, _) in fit if t == s) for s in LABEL}

@@ -106,3 +106,15 @@ def test_missing_and_invalid_parameters_are_named(ap_params):
 def test_compass_priority_maps_by_device_id(ap_params):
     ap_params |= {"COMPASS_PRIO1_ID": 97540, "COMPASS_PRIO2_ID": 97539}
     assert [ardupilot.compass_for_priority(ap_params, p) for p in (0, 1)] == [1, 0]
+
+
+def test_public_names_are_exported_and_the_cli_import_stays_light():
+    import subprocess
+    import sys
+
+    import mavcal.params as params
+
+    for name in params.__all__:
+        assert getattr(params, name) is not None, name
+    code = "import sys, mavcal.cli; print(any(m.startswith('mavcal.params.') for m in sys.modules if m != 'mavcal.params.cli'))"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
