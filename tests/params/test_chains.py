@@ -116,5 +116,8 @@ def test_public_names_are_exported_and_the_cli_import_stays_light():
 
     for name in params.__all__:
         assert getattr(params, name) is not None, name
-    code = "import sys, mavcal.cli; print(any(m.startswith('mavcal.params.') for m in sys.modules if m != 'mavcal.params.cli'))"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+    code = "import sys, mavcal.cli; print(sorted(m for m in sys.modules if m.startswith('mavcal.params.')))"
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip()
+        == "['mavcal.params.cli']"
+    )
