@@ -186,9 +186,8 @@ class Motion:
 
     @property
     def end(self) -> float:
-        """When the profile is done (inf while a velocity-mode motion runs)."""
-        last = self.segments[-1]
-        return last.t0 if last.dt == math.inf and last.v0 == 0.0 else last.end
+        """When the profile is done: at rest on the target, or at the end of a velocity-mode ramp."""
+        return self.segments[-1].t0
 
     def at(self, t: float) -> tuple[float, float]:
         """Encoder position (steps) and velocity (steps/s) at simulated time ``t``."""
@@ -574,7 +573,7 @@ class XL330:
         """CLEAR: back to one revolution; refused (Result Fail) while moving."""
         with self._lock:
             self._apply_faults(t)
-            if t < self._motion.end and self._motion.at(t)[1] != 0.0:
+            if self._motion.at(t)[1] != 0.0:
                 return ErrorCode.RESULT_FAIL
             self._unwrap_to_single_turn(t)
             return ErrorCode.NONE

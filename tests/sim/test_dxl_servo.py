@@ -196,3 +196,21 @@ def test_planned_moves_are_continuous_bounded_and_arrive(p0, v0, target, v_max, 
             v_end = seg.at(seg.end)[1]
             # one velocity sign per segment (up to round-off at the end), as the gear-play model needs
             assert abs(v_end) <= 1e-9 * (1 + abs(seg.v0)) or v_end * seg.v0 >= 0
+
+
+def test_velocity_mode_ramps_to_the_goal_velocity_and_runs_on():
+    servo = XL330(1)
+    assert servo.write(11, b"\x01", 0.0) == ErrorCode.NONE
+    assert servo.write(108, u32(20), 0.0) == ErrorCode.NONE
+    assert servo.write(64, b"\x01", 0.0) == ErrorCode.NONE
+    assert servo.write(104, u32(-100), 0.0) == ErrorCode.NONE  # -22.9 rpm
+    ramp = 64.03 * 100 / 20 / 1000  # s, t1 of the e-manual
+    assert reg(servo, "moving_status", ramp / 2) & PROFILE_ONGOING
+    assert reg(servo, "present_velocity", ramp + 0.1) == -100
+    assert not reg(servo, "moving_status", ramp + 0.1) & PROFILE_ONGOING and reg(servo, "moving", ramp + 0.1)
+    p1, p2 = reg(servo, "present_position", 2.0), reg(servo, "present_position", 3.0)
+    assert p1 - p2 == pytest.approx(rpm_to_steps(100 * 0.229), abs=1)
+    assert servo.clear_multi_turn(3.0) == ErrorCode.RESULT_FAIL  # refused while moving
+    assert servo.write(104, u32(0), 3.0) == ErrorCode.NONE
+    assert reg(servo, "moving", 3.0 + ramp + 0.01) == 0
+    assert servo.write(104, u32(500), 5.0) == ErrorCode.DATA_LIMIT  # beyond Velocity Limit(44) = 445
