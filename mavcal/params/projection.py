@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
-from mavcal.conventions.frames import G0
+from mavcal.conventions.frames import G0, body_field, specific_force
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.conventions.units import MGAUSS
 from mavcal.errors import ParamError
@@ -54,6 +54,16 @@ class Envelope:
         half = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
         u = np.concatenate([half, -half])
         return cls(g * u, rate_rad_s * u, field_gauss * u)
+
+    @classmethod
+    def from_attitudes(
+        cls, euler: np.ndarray, field_ned_gauss: np.ndarray, g: float = G0, rate_rad_s: float = 1.0
+    ) -> Envelope:
+        """The attitudes (N, 3) (roll, pitch, yaw) the vehicle will hold, e.g. the rig's poses or a
+        flight envelope: specific force and field there; rates over every direction."""
+        euler = np.atleast_2d(np.asarray(euler, dtype=float))
+        sphere = cls.sphere(n=max(2 * len(euler), 100), rate_rad_s=rate_rad_s)
+        return cls(specific_force(euler, g), body_field(euler, field_ned_gauss), sphere.gyro)
 
     def of(self, sensor: str) -> np.ndarray:
         return getattr(self, sensor)

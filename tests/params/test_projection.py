@@ -133,3 +133,20 @@ def test_an_instance_the_vehicle_lacks_is_refused(ap_params):
 def test_exactly_zero_ardupilot_accel_offset_is_nudged_for_the_pre_arm_check(ap_params):
     result = project("ardupilot", {("acc", 0): Affine3()}, ap_params, envelope=Envelope.sphere(50))
     assert result.values["INS_ACCOFFS_X"] != 0 and result.notes
+
+
+def test_offsets_are_refitted_on_the_envelope_as_least_squares_under_the_held_matrix(px4_params):
+    """autopilot_facts.md §6: with K' fixed, min sum |K'(x_i - o) - y_i|^2 gives o = mean(x) - K'^-1 mean(y)."""
+    rng = np.random.default_rng(7)
+    euler = np.column_stack([rng.uniform(-0.6, 0.6, 30), rng.uniform(-0.6, 0.6, 30), rng.uniform(-3, 3, 30)])
+    env = Envelope.from_attitudes(euler, np.array([0.2, 0.0, 0.4]))
+    k = np.eye(3) + np.array([[0.01, 0.02, 0], [0.02, -0.01, 0], [0, 0, 0.005]])
+    fit = Affine3(k, [0.2, -0.1, 0.3])
+    values = project("px4", {("acc", 0): fit}, px4_params, envelope=env).values
+    held = px4.chain(px4_params | values, "acc", 0).A
+    x = fit.inverse().apply(env.acc)
+    expected = x.mean(axis=0) - np.linalg.solve(held, env.acc.mean(axis=0))
+    assert [values[f"CAL_ACC0_{a}OFF"] for a in "XYZ"] == pytest.approx(expected, abs=1e-12)
+    # and a flight envelope (tilts up to 35 deg) predicts less error than every orientation
+    tilted = project("px4", {("acc", 0): fit}, px4_params, envelope=env).losses[0].worst_deg
+    assert tilted < project("px4", {("acc", 0): fit}, px4_params).losses[0].worst_deg
