@@ -51,7 +51,6 @@ HARDWARE_ERROR_BITS = {
     4: "electrical shock",
     5: "overload",
 }
-MOVING_STATUS_IN_POSITION = 0x01
 
 
 def velocity_units(dps: float) -> int:
@@ -159,14 +158,20 @@ class ServoBus:
                 )
         if not missing:
             return
-        if len(missing) == len(self.ids):
+        present = self._ids_on_bus()
+        where = f"on {self.port_name} at {self.baud} baud"
+        if len(missing) == len(self.ids) and not present:
             raise RigError(self._silence_report())
         name, dxl_id = missing[0]
-        others = [i for n, i in zip(self.names, self.ids, strict=True) if (n, i) not in missing]
         raise RigError(
-            f"joint {name}: no servo with ID {dxl_id} answered on {self.port_name} at {self.baud} baud "
-            f"(IDs {others} did): wrong ID in the rig config?"
+            f"joint {name}: no servo with ID {dxl_id} answered {where}; the bus has IDs {present}: "
+            "wrong ID in the rig config?"
         )
+
+    def _ids_on_bus(self) -> list[int]:
+        """IDs that answer a broadcast ping (takes about 1.4 s at 57600 baud: only on the error path)."""
+        found, _result = self._io(lambda: self._ph.broadcastPing(self._port))
+        return sorted(found)
 
     def _ping(self, dxl_id: int) -> tuple[int, int]:
         result = dxl.COMM_RX_TIMEOUT

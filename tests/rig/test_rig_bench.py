@@ -56,9 +56,17 @@ def test_wrong_id_says_so_fast(ideal_rig):
     joints = dict(RigConfig().joints)
     joints["pitch"] = JointConfig(id=7, min_deg=-90.0, max_deg=90.0)
     t0 = time.monotonic()
-    with pytest.raises(RigError, match=r"joint pitch: no servo with ID 7 answered.*IDs \[3, 1\] did.*wrong ID"):
+    with pytest.raises(
+        RigError, match=r"joint pitch: no servo with ID 7 answered.*the bus has IDs \[1, 2, 3\].*wrong ID"
+    ):
         Rig(RigConfig(port=ideal_rig, joints=joints)).open()
     assert time.monotonic() - t0 < 5.0
+
+
+def test_all_ids_wrong_lists_those_on_the_bus(ideal_rig):
+    joints = {a: JointConfig(id=10 + j.id, min_deg=j.min_deg, max_deg=j.max_deg) for a, j in RigConfig().joints.items()}
+    with pytest.raises(RigError, match=r"joint roll: no servo with ID 13 .* the bus has IDs \[1, 2, 3\]"):
+        Rig(RigConfig(port=ideal_rig, joints=joints)).open()
 
 
 def test_wrong_baud_says_so_fast(ideal_rig):
@@ -226,3 +234,10 @@ def test_lost_and_corrupt_status_packets_are_retried(tmp_path):
     with rig_port(tmp_path, truth) as port, Rig(RigConfig(port=port)) as rig:
         log = rig.run(plan)
     assert np.allclose(log.joints[-1], D([-25.0, 10.0, -30.0]), atol=4.5 * RAD_PER_STEP)
+
+
+def test_servo_in_hardware_error_at_start_fails_open(tmp_path):
+    with rig_port(tmp_path, {"pitch": {"overload_at_s": 0.0}}) as port:
+        with pytest.raises(HardwareError, match=r"joint pitch \(ID 2\): hardware error: overload.*torque is off"):
+            Rig(RigConfig(port=port)).open()
+        assert _torque(port) == [0, 0, 0]
