@@ -74,7 +74,11 @@ def write(
     path: str | Path, values: Params, fmt: str | None = None, types: dict[str, int] | None = None, **ids: int
 ) -> Path:
     path = Path(path)
-    path.write_text(dumps(values, format_of(path, fmt), types, **ids))
+    text = dumps(values, format_of(path, fmt), types, **ids)
+    try:
+        path.write_text(text)
+    except OSError as exc:
+        raise InputError(f"cannot write parameter file {path}: {exc.strerror}") from None
     return path
 
 

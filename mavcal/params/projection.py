@@ -307,6 +307,8 @@ def project(
             raise ParamError(f"unknown sensor {sensor!r} in the fit (acc, gyro, mag)")
         if i not in fw.instances(current, sensor):
             raise ParamError(f"{fw.NAME} has no {LABEL[sensor]} {i} (its calibration parameters are missing)")
+        if not (np.isfinite(k.A).all() and np.isfinite(k.c).all()):
+            raise ParamError(f"{LABEL[sensor]} {i}: the fit has non-finite numbers (K or b)")
         if np.linalg.det(k.A) <= 0:
             raise ParamError(
                 f"{LABEL[sensor]} {i}: the fit is a reflection (det K = {np.linalg.det(k.A):.3g}); no rotation and "

@@ -64,6 +64,9 @@ RULES = {"ardupilot": ARDUPILOT_RULES, "px4": PX4_RULES}
 def _range_violations(flavour: str, values: Params) -> list[str]:
     found = []
     for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+            found.append(f"{name}={value!r} is not a number")
+            continue
         if not math.isfinite(value) or abs(value) > FLOAT32_MAX:
             found.append(f"{name}={value} is not a finite float32")
             continue

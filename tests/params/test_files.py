@@ -84,6 +84,8 @@ def test_unknown_suffix_and_missing_file_are_input_errors(tmp_path):
         files.read(tmp_path / "x.txt")
     with pytest.raises(InputError, match="cannot read"):
         files.read(tmp_path / "missing.param")
+    with pytest.raises(InputError, match="cannot write"):
+        files.write(tmp_path / "no" / "such" / "dir.param", {"A": 1.0})
 
 
 def test_diff_compares_stored_values():
@@ -94,3 +96,18 @@ def test_diff_compares_stored_values():
         ("C", 2.0, None),
         ("D", None, 3.0),
     ]
+
+
+def test_cli_diff_and_export(tmp_path, capsys):
+    from mavcal.cli import main
+
+    a = files.write(tmp_path / "a.param", {"INS_ACCOFFS_X": 0.1, "INS_ACCSCAL_X": 1.01})
+    b = files.write(tmp_path / "b.params", {"INS_ACCOFFS_X": 0.1, "INS_ACCSCAL_X": 1.02, "X": 3.0})
+    assert main(["params", "diff", str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "INS_ACCSCAL_X" in out and "1.01 -> 1.02" in out and "2 parameters differ" in out
+    assert main(["params", "export", str(b), str(tmp_path / "c.json")]) == 0
+    assert files.read(tmp_path / "c.json").values == files.read(b).values
+    (tmp_path / "bad.param").write_text("A,1\nB\n")
+    assert main(["params", "diff", str(tmp_path / "bad.param"), str(a)]) == 2
+    assert "bad.param:2: expected NAME,VALUE" in capsys.readouterr().err

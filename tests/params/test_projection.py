@@ -125,6 +125,11 @@ def test_a_reflection_is_refused(px4_params):
         project("px4", {("acc", 0): Affine3(np.diag([1, 1, -1.0]), np.zeros(3))}, px4_params)
 
 
+def test_a_fit_with_nan_is_refused(ap_params):
+    with pytest.raises(ParamError, match="gyro 0: the fit has non-finite"):
+        project("ardupilot", {("gyro", 0): Affine3(np.eye(3), [np.nan, 0, 0])}, ap_params)
+
+
 def test_an_instance_the_vehicle_lacks_is_refused(ap_params):
     with pytest.raises(ParamError, match="no accelerometer 2"):
         project("ardupilot", {("acc", 2): Affine3()}, ap_params)

@@ -24,6 +24,7 @@ from mavcal.params.validate import validate
         ("px4", {"SENS_BOARD_ROT": 41}, "SENS_BOARD_ROT=41 is outside -1..40"),
         ("px4", {"CAL_MAG0_ROT": 100.5}, "CAL_MAG0_ROT=100.5 is outside -1..40 or 100"),
         ("px4", {"CAL_ACC0_XOFF": 1e39}, "is not a finite float32"),
+        ("px4", {"CAL_ACC0_XOFF": "0.1"}, "CAL_ACC0_XOFF='0.1' is not a number"),
         ("px4", {"CAL_ACC3_XOFF": 0.1, "CAL_ACC3_ID": 0}, "CAL_ACC3_ID=0: PX4 ignores this calibration slot"),
     ],
 )
