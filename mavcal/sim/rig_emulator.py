@@ -100,6 +100,9 @@ class RigEmulator:
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop the bus thread, close the pty and remove the symlink; calling it twice is harmless."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         os.write(self._wake_w, b"x")
         if self._thread.is_alive():

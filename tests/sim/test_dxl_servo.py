@@ -214,3 +214,23 @@ def test_velocity_mode_ramps_to_the_goal_velocity_and_runs_on():
     assert servo.write(104, u32(0), 3.0) == ErrorCode.NONE
     assert reg(servo, "moving", 3.0 + ramp + 0.01) == 0
     assert servo.write(104, u32(500), 5.0) == ErrorCode.DATA_LIMIT  # beyond Velocity Limit(44) = 445
+
+
+def test_homing_offset_shifts_present_and_goal_positions():
+    servo = XL330(1)
+    assert servo.write(20, u32(100), 0.0) == ErrorCode.NONE
+    assert reg(servo, "present_position", 0.0) == 2148
+    servo.write(64, b"\x01", 0.0)
+    servo.write(116, u32(3100), 0.0)
+    assert reg(servo, "present_position", 5.0) == 3100
+    assert servo.horn(5.0)[0] == pytest.approx(3000)
+
+
+def test_factory_reset_keeps_what_it_is_told_to():
+    servo = XL330(3)
+    servo.write(8, b"\x03", 0.0)
+    servo.write(9, b"\x00", 0.0)
+    assert servo.factory_reset(0x02, 0.0) == ErrorCode.NONE
+    assert (servo.dxl_id, servo.get("baud_rate"), servo.get("return_delay_time")) == (3, 3, 250)
+    assert servo.factory_reset(0xFF, 0.0) == ErrorCode.NONE
+    assert (servo.dxl_id, servo.get("baud_rate")) == (1, 1)

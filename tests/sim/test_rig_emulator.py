@@ -283,6 +283,16 @@ def test_baud_rate_item_moves_the_servo_to_another_speed(ideal):
     assert ok(ph.ping(port, 1)) == 1200
 
 
+def test_reg_write_waits_for_action(ideal):
+    port, ph = ideal
+    ok(ph.regWriteTxRx(port, 2, 65, 1, [1]))
+    assert ok(ph.read1ByteTxRx(port, 2, 65)) == 0 and ok(ph.read1ByteTxRx(port, 2, 69)) == 1
+    ph.action(port, 2)  # the SDK sends ACTION without reading its status
+    time.sleep(0.05)
+    assert ok(ph.read1ByteTxRx(port, 2, 65)) == 1 and ok(ph.read1ByteTxRx(port, 2, 69)) == 0
+    ok(ph.write1ByteTxRx(port, 2, 65, 0))
+
+
 def test_overload_shows_as_a_hardware_error_until_reboot(tmp_path):
     fault_at = 3.0
     with rig_bench(tmp_path, {"pitch": {"overload_at_s": fault_at}}, speedup=4.0) as (port, ph):
@@ -415,3 +425,19 @@ def test_batch_of_plate_states_equals_one_by_one():
         np.testing.assert_allclose(batch.at(k).r_be, one.r_be, atol=1e-15)
         np.testing.assert_allclose(batch.at(k).omega_b, one.omega_b, atol=1e-15)
     assert np.linalg.norm(batch.omega_b[10]) > 0.1  # moving at 0.5 s
+
+
+def test_serial_link_points_at_the_pty_until_stop(tmp_path):
+    from mavcal.sim.clock import SimClock
+    from mavcal.sim.rig_emulator import RigEmulator
+
+    link = tmp_path / "ttyRIG"
+    emulator = RigEmulator(SimClock(), RigTruth.default(None), str(link))
+    emulator.start()
+    try:
+        assert emulator.serial_path == str(link) and link.is_symlink()
+        assert Path(link.resolve()).name.isdigit() and "pts" in str(link.resolve())
+    finally:
+        emulator.stop()
+        emulator.stop()
+    assert not link.exists() and not link.is_symlink()
