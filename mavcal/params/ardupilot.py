@@ -109,6 +109,11 @@ def compass_for_priority(params: Params, priority: int) -> int:
     raise InputError(f"COMPASS_PRIO{priority + 1}_ID={int(prio_id)} matches no COMPASS_DEV_ID")
 
 
+def storage_instance(params: Params, sensor: str, stream_instance: int) -> int:
+    """The parameter block of a stream's instance: compasses by priority (device id), IMUs as they are."""
+    return compass_for_priority(params, stream_instance) if sensor == "mag" else stream_instance
+
+
 def needs_reboot(name: str) -> bool:
     return name.startswith(REBOOT_PREFIXES)
 

@@ -33,7 +33,8 @@ def neutral_plan(flavour: str, current: Params) -> NeutralPlan:
 
 
 def stream_chain(flavour: str, params: Params, sensor: str, instance: int, source: str = "SCALED_IMU") -> Affine3:
-    """What turns raw data into the numbers a stream carries.
+    """What turns raw data into the numbers a stream carries; ``instance`` is the stream's (for
+    ArduPilot compasses the priority slot, mapped to its parameter block by device id).
 
     PX4's SCALED_IMUn mag fields are the raw driver output (autopilot_facts.md §4.4), and PX4's
     HIGHRES_IMU has the EKF's bias estimates subtracted, so it cannot be inverted.
@@ -42,7 +43,8 @@ def stream_chain(flavour: str, params: Params, sensor: str, instance: int, sourc
         raise InputError("PX4's HIGHRES_IMU has the EKF bias estimates subtracted: invert SCALED_IMU data instead")
     if flavour == "px4" and sensor == "mag":
         return Affine3()
-    return firmware(flavour).chain(params, sensor, instance)
+    fw = firmware(flavour)
+    return fw.chain(params, sensor, fw.storage_instance(params, sensor, instance))
 
 
 def raw_from_reported(

@@ -296,16 +296,20 @@ def project(
 ) -> Projection:
     """The best parameter set for ``fit`` (keys ("acc"|"gyro"|"mag", instance)) on this vehicle.
 
-    ``current`` is the vehicle's parameter set (which instances exist, which compasses are external).
+    Instances are those of the streams (a Series' instance); ArduPilot's compass streams follow the
+    priority order, mapped here to the parameter blocks by device id. ``current`` is the vehicle's
+    parameter set (which instances exist, which compasses are external).
     A custom rotation (ArduPilot CUST_ROTn, PX4 CAL_MAGn_ROT=100) holds any misalignment but needs a
     reboot; with ``allow_custom_rotation=False`` the nearest fixed rotation is kept and the rest is lost.
     """
     fw = firmware(flavour)
     env = envelope or Envelope.sphere()
-    for (sensor, i), k in fit.items():
+    for sensor, _ in fit:
         if sensor not in LABEL:
             raise ParamError(f"unknown sensor {sensor!r} in the fit (acc, gyro, mag)")
-        if i not in fw.instances(current, sensor):
+    slot = {key: fw.storage_instance(current, *key) for key in fit}  #: the parameter block of each stream
+    for (sensor, i), k in fit.items():
+        if slot[(sensor, i)] not in fw.instances(current, sensor):
             raise ParamError(f"{fw.NAME} has no {LABEL[sensor]} {i} (its calibration parameters are missing)")
         if not (np.isfinite(k.A).all() and np.isfinite(k.c).all()):
             raise ParamError(f"{LABEL[sensor]} {i}: the fit has non-finite numbers (K or b)")
@@ -321,24 +325,24 @@ def project(
     if imu:
         b.board(_mean_rotation([scipy.linalg.polar(a)[0] for a in imu]))
     for (sensor, i), k in sorted(fit.items()):
-        truth = env.of(sensor)
+        truth, j = env.of(sensor), slot[(sensor, i)]
         if sensor == "acc":
-            b.accel(i, k, truth)
+            b.accel(j, k, truth)
         elif sensor == "gyro":
-            b.gyro(i, k, truth)
+            b.gyro(j, k, truth)
         elif flavour == "ardupilot":
-            b.mag_ardupilot(i, k, truth)
+            b.mag_ardupilot(j, k, truth)
         else:
-            b.mag_px4(i, k, truth)
+            b.mag_px4(j, k, truth)
     if flavour == "ardupilot" and "COMPASS_MOTCT" in current and any(s == "mag" for s, _ in fit):
         b.values["COMPASS_MOTCT"] = float(current["COMPASS_MOTCT"])  # neutralising turned it off: put it back
     merged = b.merged
-    held = {key: fw.chain(merged, *key) for key in fit}
+    held = {key: fw.chain(merged, key[0], slot[key]) for key in fit}
     counts = {s: sum(1 for (t, _) in fit if t == s) for s in LABEL}
     losses = []
     for s, i in sorted(fit):
         label = f"this {LABEL[s]}" if counts[s] == 1 else f"{LABEL[s]} {i + 1}"
-        q = _rotation_removed(flavour, merged, s, i, fit[(s, i)].A)
+        q = _rotation_removed(flavour, merged, s, slot[(s, i)], fit[(s, i)].A)
         losses.append(_loss(fw.NAME, s, i, label, fit[(s, i)], held[(s, i)], q, env.of(s)))
     reboot = tuple(n for n, v in b.values.items() if fw.needs_reboot(n) and f32(current.get(n, np.nan)) != f32(v))
     values = {n: float(v) for n, v in b.values.items()}

@@ -63,6 +63,11 @@ def custom_euler_names(i: int) -> list[str]:
     return [f"CAL_MAG{i}_{a}" for a in ("ROLL", "PITCH", "YAW")]
 
 
+def storage_instance(params: Params, sensor: str, stream_instance: int) -> int:
+    """The CAL slot of a stream's instance: PX4 fills the slots in sensor order on its first calibration."""
+    return stream_instance
+
+
 def needs_reboot(name: str) -> bool:
     return name in REBOOT_REQUIRED
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
 from mavcal.params import ardupilot, neutral, px4
+from mavcal.params.projection import project
 from mavcal.params.rotations import ARDUPILOT_ENUM, PX4_ENUM, enum_matrix, euler_deg_matrix, matrix_euler_deg
 
 
@@ -104,8 +106,15 @@ def test_missing_and_invalid_parameters_are_named(ap_params):
 
 
 def test_compass_priority_maps_by_device_id(ap_params):
-    ap_params |= {"COMPASS_PRIO1_ID": 97540, "COMPASS_PRIO2_ID": 97539}
+    ap_params |= {"COMPASS_PRIO1_ID": 97540, "COMPASS_PRIO2_ID": 97539, "COMPASS_OFS2_X": 100.0}
     assert [ardupilot.compass_for_priority(ap_params, p) for p in (0, 1)] == [1, 0]
+    # the primary compass stream (priority 0) carries the second parameter block
+    assert neutral.stream_chain("ardupilot", ap_params, "mag", 0).c == pytest.approx([0.1, 0, 0])
+    fit = {("mag", 0): Affine3(np.eye(3), [0.05, 0, 0])}
+    values = project("ardupilot", fit, ap_params).values
+    assert values["COMPASS_OFS2_X"] == pytest.approx(50.0) and "COMPASS_OFS_X" not in values
+    with pytest.raises(InputError, match="COMPASS_PRIO1_ID=5 matches no COMPASS_DEV_ID"):
+        ardupilot.compass_for_priority(ap_params | {"COMPASS_PRIO1_ID": 5}, 0)
 
 
 def test_public_names_are_exported_and_the_cli_import_stays_light():
