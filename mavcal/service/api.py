@@ -124,9 +124,14 @@ class JobBoard:
                 raise HTTPException(409, f"rig {rig.name!r} is busy with job {running.id}")
             job = Job(uuid.uuid4().hex[:12], rig.name, request.model_dump(), datetime.now(UTC).isoformat())
             self._jobs[job.id] = job
-        job.session_id = self.store.open_session(
-            vehicle=request.vehicle, rig=rig.name, batch=None, plan=request.plan, upload=request.upload
-        )
+        try:
+            job.session_id = self.store.open_session(
+                vehicle=request.vehicle, rig=rig.name, batch=None, plan=request.plan, upload=request.upload
+            )
+        except Exception:
+            with self._lock:  # never leave the rig marked busy by a job that did not start
+                del self._jobs[job.id]
+            raise
         job.thread = threading.Thread(target=self._run, args=(job, rig, request), name=f"job-{job.id}", daemon=True)
         job.thread.start()
         return job

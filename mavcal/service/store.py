@@ -67,7 +67,7 @@ class CalSession(Base):
     error: Mapped[str | None] = mapped_column(Text)
     bundle: Mapped[str | None] = mapped_column(Text)
     identity: Mapped[dict] = mapped_column(JSON, default=dict)
-    projection: Mapped[dict] = mapped_column(JSON, default=dict)
+    calibration_meta: Mapped[dict] = mapped_column(JSON, default=dict)  #: calibration.json but its sensors
     fc: Mapped[FC | None] = relationship(back_populates="sessions")
     calibrations: Mapped[list[Calibration]] = relationship(cascade="all, delete-orphan", order_by="Calibration.sensor")
     verification: Mapped[Verification | None] = relationship(cascade="all, delete-orphan")
@@ -195,7 +195,7 @@ class Store:
             row.bundle = None if data.get("bundle") is None else str(data["bundle"])
             row.identity = identity
             calibration = data.get("calibration") or {}
-            row.projection = jsonable(calibration.get("projection") or {})
+            row.calibration_meta = jsonable({k: v for k, v in calibration.items() if k != "sensors"})
             if identity.get("uid") is not None:
                 row.fc = self._touch_fc(db, identity, row.vehicle)
             for sensor, fit in (calibration.get("sensors") or {}).items():
@@ -396,11 +396,11 @@ def _session_dict(row: CalSession, *, full: bool) -> dict[str, Any]:
     if full:
         out["identity"] = row.identity
         out["calibration"] = {
+            **row.calibration_meta,
             "sensors": {
                 c.sensor: {"K": c.K, "b": c.b, "sigma_K": c.sigma_K, "sigma_b": c.sigma_b, **c.details}
                 for c in row.calibrations
             },
-            "projection": row.projection,
         }
         out["verification"] = (
             None

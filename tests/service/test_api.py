@@ -254,3 +254,36 @@ def test_serve_binds_localhost_and_prints_a_generated_token(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=15) == 0
+
+
+def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_path):
+    """The real session behind the API: one job on a virtual bench, followed over SSE to its verdict."""
+    from mavcal.service.simproc import run_bench
+
+    from .benchfleet import SPEEDUP, outside_3_sigma, truth_uid, write_truth
+
+    truth_path, truth = write_truth(tmp_path, 21)
+    store = Store(f"sqlite:///{tmp_path / 'store.db'}")
+    with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
+        rigs = [RigSpec("bench", bench.fc, port=bench.serial)]
+        with TestClient(create_app(store, rigs, TOKEN, out=tmp_path / "sessions")) as client:
+            job = client.post("/jobs", json={"rig": "bench", "expected_uid": truth_uid(truth)}, headers=AUTH).json()
+            assert client.post("/jobs", json={"rig": "bench"}, headers=AUTH).status_code == 409
+            phases, ended = [], None
+            with client.stream("GET", f"/jobs/{job['id']}/events", headers=AUTH) as stream:
+                kind = None
+                for line in stream.iter_lines():
+                    if line.startswith("event: "):
+                        kind = line[7:]
+                    elif line.startswith("data: "):
+                        data = json.loads(line[6:])
+                        if kind == "end":
+                            ended = data
+                            break
+                        phases.append(data["phase"])
+    assert ended["status"] == "done", ended["error"]
+    assert len(set(phases)) >= 3, phases
+    session = store.session(ended["session_id"])
+    assert session["uid"] == truth_uid(truth) and session["verification_passed"] is True
+    assert not outside_3_sigma(session["calibration"], truth)
+    store.close()
