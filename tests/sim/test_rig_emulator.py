@@ -293,6 +293,29 @@ def test_reg_write_waits_for_action(ideal):
     ok(ph.write1ByteTxRx(port, 2, 65, 0))
 
 
+def test_replies_take_their_wire_time_at_57600(ideal):
+    port, ph = ideal
+    read = dxl.GroupSyncRead(port, ph, 132, 4)
+    for dxl_id in IDS.values():
+        read.addParam(dxl_id)
+    times = []
+    for _ in range(10):
+        start = time.monotonic()
+        assert read.txRxPacket() == dxl.COMM_SUCCESS
+        times.append(time.monotonic() - start)
+    # request 14 B + 3 replies of 15 B at 10 bits per byte, plus 3 x 500 us Return Delay Time
+    assert min(times) >= (14 + 3 * 15) * 10 / 57600 + 3 * 500e-6 - 0.5e-3
+
+
+def test_an_unknown_instruction_gets_an_instruction_error(ideal):
+    port, ph = ideal
+    port.clearPort()
+    port.setPacketTimeout(11)
+    port.writePort(list(instruction_packet(1, 0x33)))
+    status, comm = ph.rxPacket(port, False)
+    assert comm == dxl.COMM_SUCCESS and status[8] == 2
+
+
 def test_overload_shows_as_a_hardware_error_until_reboot(tmp_path):
     fault_at = 3.0
     with rig_bench(tmp_path, {"pitch": {"overload_at_s": fault_at}}, speedup=4.0) as (port, ph):
