@@ -25,6 +25,7 @@ from mavcal.params.values import canonical
 
 MAV_CMD_PREFLIGHT_CALIBRATION = 241
 MAV_RESULT_ACCEPTED = 0
+MAV_MODE_FLAG_SAFETY_ARMED = 128
 #: Values a restore never writes back: counters and bookkeeping the firmware keeps itself
 #: (pymavlink mavparm's exclude_load and Mission Planner's skip list, autopilot_facts.md §5.3).
 NOT_RESTORED = {
@@ -91,15 +92,15 @@ def _post_steps(vehicle: Vehicle, flavour: str, changed: list[str]) -> list[str]
     if flavour != "ardupilot":
         return []
     done = []
-    for what, prefix, args in (
-        ("accel", "INS_ACC", (0, 0, 0, 0, 76, 0, 0)),
-        ("compass", "COMPASS_", (0, 76, 0, 0, 0, 0, 0)),
+    for what, prefix, args, which in (
+        ("accel", "INS_ACC", (0, 0, 0, 0, 76, 0, 0), "param5"),
+        ("compass", "COMPASS_", (0, 76, 0, 0, 0, 0, 0), "param2"),
     ):
         if any(n.startswith(prefix) for n in changed):
             result = vehicle.command_long(MAV_CMD_PREFLIGHT_CALIBRATION, *args)
             if result != MAV_RESULT_ACCEPTED:
                 raise ParamError(f"the autopilot refused to save the {what} calibration (MAV_RESULT {result})")
-            done.append(f"saved the {what} calibration (MAV_CMD_PREFLIGHT_CALIBRATION {what} = 76)")
+            done.append(f"saved the {what} calibration (MAV_CMD_PREFLIGHT_CALIBRATION {which}=76)")
     return done
 
 
@@ -142,6 +143,9 @@ def upload(
     """
     flavour = vehicle.identity.autopilot
     fw = firmware(flavour)
+    heartbeat = getattr(vehicle, "heartbeat", None)
+    if heartbeat is not None and heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
+        raise ParamError("the vehicle is armed: disarm it before changing its calibration (nothing was sent)")
     current = dict(current) if current is not None else vehicle.params.fetch_all()
     types = dict(vehicle.params.types)
     validate(flavour, values, current, prearm=not neutral)
