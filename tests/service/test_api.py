@@ -7,6 +7,7 @@ test_api_against_the_bench below) so that a job can be held "running" while the 
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -20,7 +21,7 @@ import zipfile
 
 import httpx
 import pytest
-from fastapi.testclient import TestClient
+import uvicorn
 
 from mavcal.errors import UserAbort
 from mavcal.service.api import create_app
@@ -65,12 +66,30 @@ class HeldSession:
         }
 
 
+@contextlib.contextmanager
+def serving(app):
+    """The app on uvicorn on a free 127.0.0.1 port, in a thread; an httpx client pointed at it."""
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=free_tcp_port(), log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
+        time.sleep(0.02)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{server.config.port}", timeout=30) as client:
+            yield client
+    finally:
+        server.should_exit = True
+        thread.join(30)
+
+
 @pytest.fixture
 def service(tmp_path):
     store = Store(f"sqlite:///{tmp_path / 'store.db'}")
     session = HeldSession()
     app = create_app(store, RIGS, TOKEN, out=tmp_path / "sessions", calibrate=session)
-    with TestClient(app) as client:
+    with serving(app) as client:
         yield client, session
         session.release.set()
     store.close()
@@ -266,7 +285,7 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
     store = Store(f"sqlite:///{tmp_path / 'store.db'}")
     with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
         rigs = [RigSpec("bench", bench.fc, port=bench.serial)]
-        with TestClient(create_app(store, rigs, TOKEN, out=tmp_path / "sessions")) as client:
+        with serving(create_app(store, rigs, TOKEN, out=tmp_path / "sessions")) as client:
             job = client.post("/jobs", json={"rig": "bench", "expected_uid": truth_uid(truth)}, headers=AUTH).json()
             assert client.post("/jobs", json={"rig": "bench"}, headers=AUTH).status_code == 409
             phases, ended = [], None
