@@ -13,6 +13,7 @@ All values in and out are in servo units (steps, velocity units); :mod:`mavcal.r
 from __future__ import annotations
 
 import termios
+import time
 from dataclasses import dataclass
 
 import dynamixel_sdk as dxl
@@ -175,7 +176,8 @@ class ServoBus:
 
     def _ping(self, dxl_id: int) -> tuple[int, int]:
         result = dxl.COMM_RX_TIMEOUT
-        for _ in range(self.retries):
+        for attempt in range(self.retries):
+            self._drain_if(attempt)
             model, result, _err = self._io(lambda: self._ph.ping(self._port, dxl_id))
             if result == dxl.COMM_SUCCESS:
                 return model, result
@@ -216,7 +218,8 @@ class ServoBus:
     def hardware_error(self, index: int) -> int:
         """Hardware Error Status(70) of one joint."""
         name, dxl_id = self.names[index], self.ids[index]
-        for _ in range(self.retries):
+        for attempt in range(self.retries):
+            self._drain_if(attempt)
             value, result, _err = self._io(lambda: self._ph.read1ByteTxRx(self._port, dxl_id, ADDR_HARDWARE_ERROR))
             if result == dxl.COMM_SUCCESS:
                 return int(value)
@@ -238,9 +241,11 @@ class ServoBus:
 
     def read_status(self, check_alert: bool = True) -> Status:
         """Sync-read of 120..135 from all three; lost packets are retried, an Alert raises HardwareError."""
-        for _attempt in range(self.retries):
+        for attempt in range(self.retries):
+            self._drain_if(attempt)
             rows, failed = self._sync_read_once()
             if failed is None:
+                self._drain_if(attempt)  # late replies to the failed attempts must not answer the next request
                 break
         else:
             raise RigError(
@@ -291,7 +296,8 @@ class ServoBus:
     # -- plumbing ---------------------------------------------------------------------------------
     def _write(self, name: str, dxl_id: int, addr: int, size: int, value: int) -> None:
         write = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[size]
-        for _ in range(self.retries):
+        for attempt in range(self.retries):
+            self._drain_if(attempt)
             result, err = self._io(lambda: write(self._port, dxl_id, addr, value))
             if result == dxl.COMM_SUCCESS:
                 if err & 0x7F:
@@ -310,6 +316,12 @@ class ServoBus:
         result = self._io(writer.txPacket)
         if result != dxl.COMM_SUCCESS:
             raise RigError(f"sync-write of {what} failed on {self.port_name}: {self._ph.getTxRxResult(result)}")
+
+    def _drain_if(self, retried: bool) -> None:
+        """After a lost reply, let late packets arrive and drop them: the SDK would take them for the next answer."""
+        if retried:
+            time.sleep(self._port.reply_margin_ms / 1000.0)
+            self._io(self._port.clearPort)
 
     def _io(self, transaction):
         """Run one SDK transaction; a vanished port becomes a RigError, an interrupted one frees the port."""

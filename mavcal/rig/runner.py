@@ -39,7 +39,7 @@ from mavcal.samples import RigLog
 NOMINAL_IMU_RATE_HZ = 100.0
 TICK_WRAP_MS = 32768
 #: Polls of look-ahead before a sweep leg ends at which the next leg is sent (keeps the motion continuous).
-SWEEP_LOOKAHEAD_POLLS = 2.0
+SWEEP_LOOKAHEAD_POLLS = 3.0
 
 
 class Rig:

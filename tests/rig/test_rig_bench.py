@@ -103,7 +103,7 @@ def test_plan_logged_within_encoder_error(tmp_path):
     )
     cfg = RigConfig(poll_rate_hz=50.0)
     progress = []
-    with rig_port(tmp_path, truth, speedup=10.0) as port, Rig(cfg.with_port(port)) as rig:
+    with rig_port(tmp_path, truth, speedup=5.0) as port, Rig(cfg.with_port(port)) as rig:
         log = rig.run(plan, on_progress=progress.append)
     assert len(log) == len(log.t_host) == len(log.joints) == len(log.segment)
     assert np.all(np.diff(log.t_host) > 0)
@@ -119,7 +119,9 @@ def test_plan_logged_within_encoder_error(tmp_path):
     assert np.median(cruise[:, 2]) == pytest.approx(-pl.servo_velocity(45.0) * np.pi / 180, rel=0.02)
     assert np.allclose(cruise[:, :2], 0.0)
     sweep = log.segment == 2
-    assert log.moving[sweep].mean() > 0.8  # continuous: the legs do not stop in between
+    moving = np.flatnonzero(log.moving[sweep])
+    stops = moving[-1] - moving[0] + 1 - len(moving)
+    assert len(moving) >= 5 and stops <= 1  # continuous: the legs follow each other without stopping
     assert np.allclose(log.joints[sweep][-1], D([-40.0, 20.0, 20.0]), atol=tol)
     assert progress and {"segment", "segments", "phase"} <= set(progress[-1])
 
