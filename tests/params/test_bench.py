@@ -140,6 +140,38 @@ def test_upload_with_the_link_cut_halfway_restores_the_backup(bench, tmp_path):
     assert files.read(backup).values == {n: files.canonical(v, vehicle.params.types[n]) for n, v in before.items()}
 
 
+def test_a_link_that_never_comes_back_says_how_to_restore_by_hand(sim, tmp_path):
+    flavour, b = sim
+    with connect(b.fc, timeout=10) as vehicle:
+        neutralise(vehicle, tmp_path / "first")
+        vehicle.params = ParamClient(
+            vehicle.link, vehicle.target, lambda: vehicle.identity.param_encoding, attempts=1, timeout=0.3
+        )
+        values = CALIBRATED[flavour]
+
+        def stop(name: str, value: float) -> None:
+            if name == list(values)[1]:
+                os.kill(b.process.pid, signal.SIGSTOP)  # and it stays stopped until the upload gave up
+
+        try:
+            with pytest.raises(ParamError) as err:
+                upload(vehicle, values, tmp_path, on_progress=stop, restore_timeout=1.0)
+        finally:
+            os.kill(b.process.pid, signal.SIGCONT)
+    message = str(err.value)
+    assert f"upload failed at {list(values)[2]}" in message and "restoring failed too" in message
+    assert "mavcal params restore" in message and str(tmp_path / "params" / "backup-") in message
+
+
+def test_neutralising_reboots_when_a_neutral_value_needs_it(bench, tmp_path):
+    flavour, _, vehicle = bench
+    name = {"ardupilot": "INS_TCAL1_ENABLE", "px4": "SENS_BOARD_ROT"}[flavour]
+    vehicle.params.set(name, 1 if flavour == "ardupilot" else 2)
+    report = neutralise(vehicle, tmp_path)
+    assert report.rebooted and report.changed[name][1] == 0
+    assert vehicle.params.get(name) == 0
+
+
 def test_cli_uploads_a_session_and_restores_its_backup_by_hand(sim, tmp_path, capsys):
     flavour, b = sim
     with connect(b.fc, timeout=10) as vehicle:
