@@ -21,6 +21,8 @@ import dynamixel_sdk as dxl
 import numpy as np
 import pytest
 import tomli_w
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavcal.conventions import frames
 from mavcal.sim.dxl_protocol import Instruction, instruction_packet
@@ -464,3 +466,20 @@ def test_serial_link_points_at_the_pty_until_stop(tmp_path):
         emulator.stop()
         emulator.stop()
     assert not link.exists() and not link.is_symlink()
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    angles=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    rates=st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3),
+    seed=st.integers(0, 1000),
+)
+def test_body_rate_is_the_derivative_of_the_attitude(angles, rates, seed):
+    truth = RigTruth.default(np.random.default_rng(seed))  # with axis errors
+    plate = Plate(truth, tuple(XL330(j.id) for j in truth.joints))
+    angles, rates, h = np.array(angles), np.array(rates), 1e-6
+    state = plate.pose(angles, rates)
+    r_eb = state.r_be.T
+    d_r_eb = (plate.pose(angles + h * rates, rates).r_be.T - plate.pose(angles - h * rates, rates).r_be.T) / (2 * h)
+    skew = r_eb.T @ d_r_eb  # R_EB' = R_EB [omega_B]x
+    np.testing.assert_allclose([skew[2, 1], skew[0, 2], skew[1, 0]], state.omega_b, atol=1e-6)
