@@ -310,23 +310,23 @@ def _pose(p) -> tuple[float, float, float]:
 
 
 def to_dict(plan: Plan) -> dict:
+    """The plan as the plan file's TOML tables (plain floats and ints, so JSON can take it too)."""
+
+    def deg(pose) -> list[float]:
+        return np.rad2deg(np.asarray(pose, dtype=float)).tolist()
+
     def seg(s: Segment) -> dict:
         if isinstance(s, StaticPose):
-            return {"type": "static", "euler_deg": list(np.rad2deg(s.euler)), "samples": s.samples}
+            return {"type": "static", "euler_deg": deg(s.euler), "samples": s.samples}
         if isinstance(s, Rotation):
             return {"type": "rotation", "axis": s.axis, "rate_dps": s.rate_dps, "angle_deg": s.angle_deg}
-        return {"type": "sweep", "rate_dps": s.rate_dps, "poses_deg": [list(np.rad2deg(p)) for p in s.poses]}
+        return {"type": "sweep", "rate_dps": s.rate_dps, "poses_deg": [deg(p) for p in s.poses]}
 
     return {"name": plan.name, "segments": [seg(s) for s in plan.segments]}
 
 
 def save(plan: Plan, path: str | Path) -> None:
-    d = to_dict(plan)
-    for s in d["segments"]:  # numpy floats -> plain floats for tomli_w
-        for k in ("euler_deg", "poses_deg"):
-            if k in s:
-                s[k] = np.asarray(s[k], dtype=float).tolist()
-    Path(path).write_text(tomli_w.dumps(d))
+    Path(path).write_text(tomli_w.dumps(to_dict(plan)))
 
 
 def describe(seg: Segment) -> str:

@@ -271,7 +271,7 @@ class Rig:
             rates = self._sign * status.velocity * np.deg2rad(DPS_PER_VELOCITY_UNIT)
             moving, joints = bool(status.moving.any()), self._joints(status)
             self._rows.append((t_host, joints, rates, moving, self._segment, self._servo_ms / 1000.0))
-            self._report({"phase": "move" if moving else "settle", "joints": joints})
+            self._report({"phase": "move" if moving else "settle", "joints": joints.tolist()})
         return status
 
     def _relabel_last(self, segment: int) -> None:

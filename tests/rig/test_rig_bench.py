@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import time
 
@@ -124,6 +125,7 @@ def test_plan_logged_within_encoder_error(tmp_path):
     assert len(moving) >= 5 and stops <= 1  # continuous: the legs follow each other without stopping
     assert np.allclose(log.joints[sweep][-1], D([-40.0, 20.0, 20.0]), atol=tol)
     assert progress and {"segment", "segments", "phase"} <= set(progress[-1])
+    assert json.dumps(progress)  # the service streams these events as JSON
 
 
 def test_hold_counts_fc_samples(ideal_rig):
