@@ -131,3 +131,26 @@ def test_named_plans_shape_and_limits():
     assert sum(isinstance(s, pl.Rotation) for s in paper.segments) == 6
     cfg = rc.RigConfig()
     assert pl.rig_time(pl.fast_plan(), cfg, 100) < pl.rig_time(pl.paper_plan(), cfg, 100)
+
+
+def test_fast_plan_keeps_accel_and_gyro_models_observable():
+    """Regressors of y = K x + b (x = [f_B/g | w_B], one row per static pose or rotation) are well conditioned."""
+    from mavcal.rig import kinematics as k
+
+    fast = pl.fast_plan()
+    targets = pl.joint_targets(fast)
+    statics = [s for s in fast.segments if isinstance(s, pl.StaticPose)]
+    f_b = np.array([k.r_be_from_joints(np.array(s.euler)) @ [0, 0, -1.0] for s in statics])
+    accel = np.column_stack([f_b, np.ones(len(f_b))])
+    assert np.linalg.matrix_rank(accel) == 4 and np.linalg.cond(accel) < 5
+    rows = []
+    for i, seg in enumerate(fast.segments):
+        if isinstance(seg, pl.Rotation):
+            start = targets[i - 1][-1]
+            joint_rate = np.zeros(3)
+            joint_rate[pl.AXES.index(seg.axis)] = D(seg.rate_dps) * np.sign(seg.angle_deg)
+            rows.append(k.body_rates_from_joints(start, joint_rate))
+    gyro = np.column_stack([np.vstack([rows, np.zeros((1, 3))]), np.ones(len(rows) + 1)])
+    assert np.linalg.matrix_rank(gyro) == 4 and np.linalg.cond(gyro) < 10
+    body_axes = {int(np.argmax(np.abs(r))) for r in rows}
+    assert body_axes == {0, 1, 2}  # whole turns about every body axis
