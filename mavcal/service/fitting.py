@@ -17,7 +17,7 @@ from mavcal.calib.mag import fit_mag
 from mavcal.calib.results import CalibrationFit, SensorFit
 from mavcal.conventions.frames import G0
 from mavcal.conventions.sensor_model import Affine3
-from mavcal.errors import FitQualityError
+from mavcal.errors import FitQualityError, MavcalError
 from mavcal.params.neutral import raw_from_reported
 from mavcal.samples import RigLog, Series
 
@@ -54,31 +54,34 @@ def fit_recording(
     raw = {key: to_raw(s, flavour, params) for key, s in data.series.items()}
     fits: dict[tuple[str, int], SensorFit] = {}
     warnings: list[str] = []
-    accel_fits = {}
-    for (sensor, inst), series in sorted(raw.items()):
-        if sensor != "acc":
-            continue
-        statics = _statics(data, series)
-        fits[(sensor, inst)] = accel_fits[inst] = fit_accel_hybrid(statics, g=gravity, instance=inst)
-    for (sensor, inst), series in sorted(raw.items()):
-        if sensor != "gyro":
-            continue
-        statics = _statics(data, series)
-        motions = [m for m in segments.find_motions(data.rig, series, statics, data.fc_to_host) if _single_joint(m)]
-        if not motions:
-            raise FitQualityError(f"gyro {inst}: the plan gave no rotations between still poses to fit its scale")
-        fits[(sensor, inst)] = fit_gyro(statics, motions, accel=accel_fits.get(inst), instance=inst)
-    for (sensor, inst), series in sorted(raw.items()):
-        if sensor != "mag" or not np.any(series.xyz):
-            continue
-        statics = _statics(data, series)
-        y = np.array([p.mean for p in statics])
-        cov = np.array([p.cov for p in statics])
-        euler = np.array([p.euler for p in statics])
-        fits[(sensor, inst)] = fit_mag(y, cov, euler, intensity=field_intensity, instance=inst)
+    for sensor in ("acc", "gyro", "mag"):  # the gyro's triad is related to the accelerometer's fit
+        for (kind, inst), series in sorted(raw.items()):
+            if kind != sensor or not np.any(series.xyz):
+                continue
+            try:
+                fits[(sensor, inst)] = _fit_one(data, series, fits.get(("acc", inst)), gravity, field_intensity)
+            except (MavcalError, ValueError, np.linalg.LinAlgError) as exc:
+                if inst == 0:
+                    raise FitQualityError(f"{sensor} {inst} ({series.source}): {exc}") from exc
+                warnings.append(f"{sensor}{inst} ({series.source}) not fitted, left as it is: {exc}")
     for fit in fits.values():
         warnings += [f"{fit.sensor}{fit.instance}: {w}" for w in fit.warnings]
     return CalibrationFit(fits, tuple(warnings))
+
+
+def _fit_one(data: FitInput, series: Series, accel: SensorFit | None, gravity: float, intensity: float | None):
+    statics = _statics(data, series)
+    if series.sensor == "acc":
+        return fit_accel_hybrid(statics, g=gravity, instance=series.instance)
+    if series.sensor == "gyro":
+        motions = [m for m in segments.find_motions(data.rig, series, statics, data.fc_to_host) if _single_joint(m)]
+        if not motions:
+            raise FitQualityError("the plan gave no single-joint rotations between still poses to fit its scale")
+        return fit_gyro(statics, motions, accel=accel, instance=series.instance)
+    y = np.array([p.mean for p in statics])
+    cov = np.array([p.cov for p in statics])
+    euler = np.array([p.euler for p in statics])
+    return fit_mag(y, cov, euler, intensity=intensity, instance=series.instance)
 
 
 def _single_joint(motion) -> bool:

@@ -120,6 +120,10 @@ def calibrate(
     except MavcalError as exc:
         result.error, result.exit_code = str(exc) + _restored_note(result), exc.exit_code
     _write_result(bundle, result)
+    if (bundle / "calibration.json").exists():
+        from mavcal.service.report import build_report
+
+        build_report(bundle)
     return result
 
 
