@@ -197,7 +197,8 @@ class ArduPilot(Firmware):
     def on_boot(self) -> None:
         p = self.params
         self._custom = {
-            k: euler_matrix(p[f"CUST_ROT{k}_ROLL"], p[f"CUST_ROT{k}_PITCH"], p[f"CUST_ROT{k}_YAW"]) for k in (1, 2)
+            k: euler_matrix(float(p[f"CUST_ROT{k}_ROLL"]), float(p[f"CUST_ROT{k}_PITCH"]), float(p[f"CUST_ROT{k}_YAW"]))
+            for k in (1, 2)
         }
 
     def rotation(self, value: float) -> np.ndarray:
@@ -338,7 +339,7 @@ class Px4(Firmware):
 
     def _level(self) -> np.ndarray:
         p = self.params
-        return euler_matrix(p["SENS_BOARD_X_OFF"], p["SENS_BOARD_Y_OFF"], p["SENS_BOARD_Z_OFF"])
+        return euler_matrix(float(p["SENS_BOARD_X_OFF"]), float(p["SENS_BOARD_Y_OFF"]), float(p["SENS_BOARD_Z_OFF"]))
 
     def _rot(self, value: float) -> np.ndarray:
         r = rotation_matrix(int(value))

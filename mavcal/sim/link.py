@@ -9,6 +9,7 @@ outage window [t0, t1] in which nothing gets through.
 from __future__ import annotations
 
 import collections
+import random
 import select
 import socket
 
@@ -36,7 +37,7 @@ class UdpLink:
         mode, host, port = parse_endpoint(endpoint)
         self.endpoint = endpoint
         self.faults = faults
-        self.rng = rng
+        self.rng = random.Random(int(rng.integers(2**63)))  # one draw per datagram: the fast generator
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.peer: tuple[str, int] | None = None
@@ -63,7 +64,7 @@ class UdpLink:
 
     def _delay(self, t: float, last: float) -> float:
         f = self.faults
-        jitter = self.rng.uniform(0.0, f.jitter) if f.jitter > 0 else 0.0
+        jitter = self.rng.random() * f.jitter if f.jitter > 0 else 0.0
         return max(last, t + f.latency + jitter)
 
     def send(self, t: float, data: bytes) -> None:

@@ -7,6 +7,8 @@ as ArduPilot's Matrix3::from_euler and PX4's Dcm(Euler) build it.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -22,12 +24,14 @@ _EULER_DEG: dict[int, tuple[float, float, float]] = {
 }  # fmt: skip
 
 
+@lru_cache(maxsize=256)
 def euler_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """Rz(yaw) Ry(pitch) Rx(roll): the 3-2-1 matrix both autopilots build from Euler angles."""
+    """Rz(yaw) Ry(pitch) Rx(roll): the 3-2-1 matrix both autopilots build from Euler angles (cached:
+    the firmware asks for its rotations on every batch; treat the result as read-only)."""
     return Rotation.from_euler("ZYX", [yaw_deg, pitch_deg, roll_deg], degrees=True).as_matrix()
 
 
 def rotation_matrix(value: int) -> np.ndarray | None:
     """The matrix of a fixed rotation enum value, or None if the value names no fixed rotation."""
     euler = _EULER_DEG.get(int(value))
-    return None if euler is None else euler_matrix(*euler)
+    return None if euler is None else euler_matrix(*(float(a) for a in euler))

@@ -37,6 +37,7 @@ class PlateSampler:
         self.servos = rig.servos
         self.plate = rig.plate
         self.axes = [joint_axis(i, j.axis_error_rad) for i, j in enumerate(self.joints)]
+        self._still: tuple | None = None  # (joint angles, pose) of the plate standing still
 
     def __call__(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N,3,3) R_BE, (N,3) omega_B and (N,3,3) ring attitude at the simulated times ``ts``."""
@@ -51,6 +52,16 @@ class PlateSampler:
                 # a batch looks up to one host tick into the past; a goal written meanwhile has
                 # replaced the servo's motion, whose first segment reports its speed before it starts
                 rates[row, i] = k * horn_rate if t >= start else 0.0
+        if not rates.any() and (angles == angles[0]).all():  # standing still: one pose for the batch
+            key = tuple(angles[0])
+            if self._still is None or self._still[0] != key:
+                self._still = (key, self._pose(angles[:1], rates[:1]))
+            r_be, omega, ring = self._still[1]
+            return np.repeat(r_be, n, axis=0), np.repeat(omega, n, axis=0), np.repeat(ring, n, axis=0)
+        return self._pose(angles, rates)
+
+    def _pose(self, angles: np.ndarray, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """mavcal.sim.plate.Plate.pose for a batch of joint angles and rates."""
         a_roll, a_pitch, a_yaw = self.axes
         r_yaw = Rotation.from_rotvec(angles[:, 2:3] * a_yaw)
         r_ring = r_yaw * Rotation.from_rotvec(angles[:, 1:2] * a_pitch)

@@ -16,9 +16,11 @@ import numpy as np
 
 from mavcal.errors import InputError
 from mavcal.sim.clock import SimClock
-from mavcal.sim.truth import Truth
+from mavcal.sim.truth import DEFAULT_SEED, Truth
 
-HOST_TICK = 0.004  #: s of host time between firmware batches (the link wakes it earlier)
+#: host seconds between firmware batches (incoming MAVLink wakes it earlier): few wake-ups, since each
+#: batch has a fixed cost; at speed-up 1 a batch is 10 ms of firmware time (4 samples at 400 Hz)
+HOST_TICK = 0.01
 
 
 def load_truth(path: str | None, seed: int | None) -> Truth:
@@ -50,7 +52,8 @@ def run(
             state.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"--state-dir {state_dir}: {exc.strerror}") from None
-    rng = np.random.default_rng(truth.seed if seed is None else seed)
+    noise_seed = seed if seed is not None else truth.seed if truth.seed is not None else DEFAULT_SEED
+    rng = np.random.default_rng(noise_seed)  # noise and link faults are reproducible too
     try:
         rig_truth = RigTruth.from_dict(truth.rig)
     except (TypeError, ValueError, KeyError) as exc:

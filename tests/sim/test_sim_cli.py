@@ -1,0 +1,77 @@
+"""`mavcal sim` as a program: the default truth, bad truth files, a clean exit on SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import tomllib
+
+import pytest
+from simbench import run_bench
+
+from mavcal.cli import main
+from mavcal.errors import InputError
+from mavcal.sim.truth import Truth
+
+
+def sim(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "mavcal", "sim", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_write_default_truth_prints_a_truth_that_loads_back_and_seeds_differ():
+    out = sim("--write-default-truth")
+    assert out.returncode == 0
+    truth = Truth.from_dict(tomllib.loads(out.stdout))
+    assert sim("--write-default-truth", "--seed", "7").stdout == Truth.default(7).dumps()
+    assert truth.to_dict() == Truth.default().to_dict()
+    assert len(truth.imu) == 2 and len(truth.compass) == 2 and truth.rig
+    other = Truth.default(7)
+    assert other.imu[0].accel_o != truth.imu[0].accel_o and other.fc.uid != truth.fc.uid
+
+
+def test_default_truth_stays_inside_the_mpu6050_datasheet_ranges():
+    for seed in range(20):
+        for imu in Truth.default(seed).imu:
+            assert max(abs(v) for v in imu.accel_o) <= 0.050 * 9.80665
+            assert max(abs(v) for v in imu.gyro_o) <= 20 * 3.14159265 / 180
+
+
+@pytest.mark.parametrize(
+    ("text", "complaint"),
+    [
+        ("[[imu]]\naccel_M = [[1, 0], [0, 1]]\n", "imu.accel_M"),
+        ("[link]\nloss = 1.5\n", "link.loss"),
+        ("[fc]\nfirmware = 'four'\n", "fc.firmware"),
+        ("[earth]\ngravity = 9.8\ncolour = 'red'\n", "colour"),
+        ("[rig.roll]\nid = 'x'\n", "rig"),
+        ("this is = not toml = at all\n", "TOML"),
+    ],
+)
+def test_bad_truth_file_is_a_clear_input_error(tmp_path, capsys, text, complaint):
+    path = tmp_path / "truth.toml"
+    path.write_text(text)
+    assert main(["sim", "--truth", str(path)]) == InputError.exit_code
+    err = capsys.readouterr().err
+    assert complaint in err and len(err.strip().splitlines()) == 1
+
+
+def test_missing_truth_file_and_bad_endpoint_are_input_errors(tmp_path, capsys):
+    assert main(["sim", "--truth", str(tmp_path / "nope.toml")]) == 2
+    assert main(["sim", "--mavlink", "tcp:127.0.0.1:5760"]) == 2
+    assert "--mavlink" in capsys.readouterr().err
+
+
+def test_the_program_exits_2_with_one_line_and_no_traceback(tmp_path):
+    path = tmp_path / "truth.toml"
+    path.write_text("[link]\nloss = -1\n")
+    out = sim("--truth", str(path))
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "link.loss" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_sigterm_stops_the_sim_cleanly():
+    with run_bench(speedup=5) as bench:
+        bench.process.send_signal(signal.SIGTERM)
+        assert bench.process.wait(timeout=10) == 0
