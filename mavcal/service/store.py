@@ -18,7 +18,6 @@ from sqlalchemy import (
     JSON,
     Boolean,
     DateTime,
-    Float,
     ForeignKey,
     Integer,
     String,
@@ -28,7 +27,15 @@ from sqlalchemy import (
     select,
 )
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError, OperationalError
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship, sessionmaker
+from sqlalchemy.orm import (
+    DeclarativeBase,
+    Mapped,
+    Session,
+    mapped_column,
+    relationship,
+    selectinload,
+    sessionmaker,
+)
 
 from mavcal.errors import InputError
 
@@ -71,7 +78,7 @@ class CalSession(Base):
     fc: Mapped[FC | None] = relationship(back_populates="sessions")
     calibrations: Mapped[list[Calibration]] = relationship(cascade="all, delete-orphan", order_by="Calibration.sensor")
     verification: Mapped[Verification | None] = relationship(cascade="all, delete-orphan")
-    parameters: Mapped[list[Parameter]] = relationship(cascade="all, delete-orphan", order_by="Parameter.name")
+    parameters: Mapped[list[ParameterSet]] = relationship(cascade="all, delete-orphan")
 
 
 class Calibration(Base):
@@ -96,15 +103,16 @@ class Verification(Base):
     maneuvers: Mapped[list] = mapped_column(JSON, default=list)
 
 
-class Parameter(Base):
-    """A parameter value: ``kind`` "backup" (before the first change) or "params" (uploaded / proposed)."""
+class ParameterSet(Base):
+    """A session's parameters by name: ``kind`` "backup" (every value before the first change) or
+    "params" (what was uploaded, or would have been with upload off)."""
 
-    __tablename__ = "parameters"
+    __tablename__ = "parameter_sets"
+    __table_args__ = (UniqueConstraint("session_id", "kind"),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
     kind: Mapped[str] = mapped_column(String(10))
-    name: Mapped[str] = mapped_column(String(64))
-    value: Mapped[float] = mapped_column(Float)
+    values: Mapped[dict] = mapped_column(JSON)
 
 
 class BatchEntry(Base):
@@ -138,6 +146,14 @@ class DriftItem:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+#: load a session's children in one query each, not one per session
+_FULL = (
+    selectinload(CalSession.calibrations),
+    selectinload(CalSession.verification),
+    selectinload(CalSession.parameters),
+)
 
 
 def now() -> datetime:
@@ -217,8 +233,8 @@ class Store:
                     maneuvers=jsonable(verification.get("maneuvers") or []),
                 )
             for kind in ("backup", "params"):
-                for name, value in (data.get(kind) or {}).items():
-                    row.parameters.append(Parameter(kind=kind, name=name, value=float(value)))
+                values = {str(name): float(value) for name, value in (data.get(kind) or {}).items()}
+                row.parameters.append(ParameterSet(kind=kind, values=values))
 
     def abandon_session(self, session_id: int, reason: str, exit_code: int = 130) -> None:
         """Close a session that never produced a result (interrupted, killed)."""
@@ -233,7 +249,7 @@ class Store:
             return None if row is None else _session_dict(row, full=True)
 
     def sessions(self, *, batch: str | None = None, uid: int | None = None) -> list[dict[str, Any]]:
-        query = select(CalSession).order_by(CalSession.id)
+        query = select(CalSession).options(selectinload(CalSession.verification)).order_by(CalSession.id)
         if batch is not None:
             query = query.where(CalSession.batch == batch)
         if uid is not None:
@@ -255,8 +271,8 @@ class Store:
     def history(self, uid: int) -> list[dict[str, Any]]:
         """Every session of one FC, oldest first, with its calibration and verification."""
         with self._session() as db:
-            rows = db.scalars(select(CalSession).where(CalSession.fc_uid == str(uid)).order_by(CalSession.id))
-            return [_session_dict(row, full=True) for row in rows]
+            query = select(CalSession).options(*_FULL).where(CalSession.fc_uid == str(uid)).order_by(CalSession.id)
+            return [_session_dict(row, full=True) for row in db.scalars(query)]
 
     def drift(self, uid: int, k: float = 3.0) -> list[DriftItem]:
         """Element by element, how each sensor's K and b moved between consecutive good calibrations.
@@ -407,8 +423,9 @@ def _session_dict(row: CalSession, *, full: bool) -> dict[str, Any]:
             if row.verification is None
             else {"passed": row.verification.passed, "maneuvers": row.verification.maneuvers}
         )
-        out["params"] = {p.name: p.value for p in row.parameters if p.kind == "params"}
-        out["backup"] = {p.name: p.value for p in row.parameters if p.kind == "backup"}
+        sets = {p.kind: p.values for p in row.parameters}
+        out["params"] = sets.get("params", {})
+        out["backup"] = sets.get("backup", {})
     return out
 
 
