@@ -7,6 +7,7 @@ So one UDP port, one tlog, and pymavlink keeps recording while mavsdk talks para
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -18,6 +19,9 @@ from mavcal.mavlink_bridge.streams import ATTITUDE_MESSAGES, IMU_MESSAGES
 if TYPE_CHECKING:
     from mavcal.mavlink_bridge.vehicle import Vehicle
 
+log = logging.getLogger("mavcal.mavsdk")
+_LEVELS = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
+
 INT32 = 6
 MAVSDK_SYSID, MAVSDK_COMPID = 254, 190
 _NOT_FOR_MAVSDK = set(IMU_MESSAGES) | set(ATTITUDE_MESSAGES)  # high-rate streams it does not need
@@ -28,6 +32,7 @@ class MavsdkParamClient(ParamInterface):
         import mavsdk
         from mavsdk.plugins.param import Param
 
+        mavsdk.log_subscribe(_to_python_logging)  # instead of colour codes on stderr
         self._vehicle = vehicle
         self._closed = False
         self._types: dict[str, int] = {}
@@ -116,3 +121,8 @@ class MavsdkParamClient(ParamInterface):
         self._vehicle.link.remove_listener(self._forward)
         self._mavsdk.unsubscribe_raw_bytes_to_be_sent(self._out)
         self._mavsdk.destroy()
+
+
+def _to_python_logging(level, message: str, file: str | None, line: int) -> bool:
+    log.log(_LEVELS.get(int(level), logging.INFO), "%s (%s:%s)", message, file, line)
+    return True  # handled: mavsdk prints nothing itself

@@ -25,7 +25,18 @@ def truth_text(*, firmware: str = "4.6.2", link: str = "", fc: str = "") -> str:
 
 @pytest.fixture(scope="module")
 def bench_factory(tmp_path_factory):
-    """Start a bench with a given truth and flavour; each is stopped when the module ends."""
+    """Start benches with a given truth and flavour, stopped when the module ends (an idle bench
+    still costs a fifth of a core, which a loaded machine needs for the running one)."""
+    yield from _factory(tmp_path_factory)
+
+
+@pytest.fixture
+def own_bench(tmp_path_factory):
+    """Like bench_factory, but the bench stops when the test ends."""
+    yield from _factory(tmp_path_factory)
+
+
+def _factory(tmp_path_factory):
     stack = []
 
     def start(flavour: str = "ardupilot", *, speedup: float = SPEEDUP, **truth) -> object:
@@ -41,3 +52,14 @@ def bench_factory(tmp_path_factory):
     yield start
     for cm in reversed(stack):
         cm.__exit__(None, None, None)
+
+
+@pytest.fixture(scope="module")
+def ap(bench_factory):
+    """A fault-free ArduPilot bench shared by the tests (each restores what it changes)."""
+    return bench_factory("ardupilot")
+
+
+@pytest.fixture(scope="module")
+def px4(bench_factory):
+    return bench_factory("px4")

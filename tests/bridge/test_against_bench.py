@@ -1,4 +1,6 @@
-"""The bridge against the virtual autopilot, through real UDP ports (ArduPilot and PX4 flavours)."""
+"""The bridge against the virtual autopilot, through real UDP ports (ArduPilot and PX4 flavours).
+
+The mavsdk backend is tested here too, on the same two benches."""
 
 from __future__ import annotations
 
@@ -11,18 +13,9 @@ import pytest
 from mavcal.errors import InputError, LinkError
 from mavcal.mavlink_bridge import connect, replay
 from mavcal.mavlink_bridge._mav import mavutil
+from mavcal.mavlink_bridge._mavsdk import MavsdkParamClient
 from tests.bridge.conftest import IDS, SPEEDUP
 from tests.simbench import free_udp_port
-
-
-@pytest.fixture(scope="module")
-def ap(bench_factory):
-    return bench_factory("ardupilot")
-
-
-@pytest.fixture(scope="module")
-def px4(bench_factory):
-    return bench_factory("px4")
 
 
 def _wait(predicate, host_timeout: float) -> bool:
@@ -138,6 +131,7 @@ def test_set_and_verify_float_and_integer_parameters(request, flavour, float_nam
     bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
     with connect(bench.fc) as vehicle:
         params = vehicle.params
+        original = params.get_many([float_name, int_name])
         assert params.set(float_name, 0.1234) == pytest.approx(0.1234, rel=1e-7)
         assert params.set(int_name, int_value) == int_value
         before = params.fetch_all()
@@ -145,8 +139,8 @@ def test_set_and_verify_float_and_integer_parameters(request, flavour, float_nam
         assert params.types[int_name] in (2, 4, 6) and params.types[float_name] == 9
     with connect(bench.fc) as fresh:  # read back by a new client: the vehicle stored the value right
         assert fresh.params.get(int_name) == int_value
-        fresh.params.set_many({float_name: 0.0, int_name: 0})
-        assert fresh.params.get(float_name) == 0.0
+        fresh.params.set_many(original)
+        assert fresh.params.get(float_name) == original[float_name]
 
 
 def test_integer_parameter_refuses_a_fraction(ap):
@@ -166,3 +160,34 @@ def test_a_set_never_echoed_fails_after_the_retries(request, flavour, known):
         with pytest.raises(LinkError, match=f"set_many stopped at NO_SUCH_PARAM.*already set: {known}"):
             vehicle.params.set_many({known: 0.01, "NO_SUCH_PARAM": 1.0, "NEVER_REACHED": 2.0})
         assert vehicle.params.get(known) == pytest.approx(0.01)
+        vehicle.params.set(known, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("flavour", "float_name", "int_name"),
+    [("px4", "CAL_ACC0_XOFF", "SENS_BOARD_ROT"), ("ardupilot", "INS_ACCOFFS_X", "INS_ACC_ID")],
+)
+def test_mavsdk_sets_and_verifies_what_pymavlink_reads_back(request, flavour, float_name, int_name):
+    bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
+    with connect(bench.fc, backend="mavsdk") as vehicle:
+        params = vehicle.params
+        assert isinstance(params, MavsdkParamClient)
+        original = {name: params.get(name) for name in (float_name, int_name)}
+        assert params.set(float_name, 0.1234) == float(np.float32(0.1234))
+        assert params.set(int_name, 6) == 6
+        every = params.fetch_all()
+        assert every[int_name] == 6 and len(every) > 50
+        assert params.types[int_name] == 6 and params.types[float_name] == 9
+        start = time.monotonic()
+        with pytest.raises(LinkError, match="NO_SUCH_PARAM.*TIMEOUT"):
+            params.set("NO_SUCH_PARAM", 1.0)
+        assert time.monotonic() - start < 10
+        rec = vehicle.record({"HIGHRES_IMU": 50})  # pymavlink keeps recording on the shared link
+        deadline = time.monotonic() + 10
+        while rec.count("acc") < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert rec.count("acc") >= 20
+    with connect(bench.fc) as plain:  # the vehicle stored them right (PX4: bytewise int32)
+        assert plain.params.get(int_name) == 6
+        assert plain.params.get(float_name) == float(np.float32(0.1234))
+        plain.params.set_many(original)
