@@ -362,8 +362,15 @@ def _check_connection(text: str) -> None:
 
 def serve(store: Store, rigs: list[RigSpec], *, host: str, port: int, token: str | None, out: Path) -> int:
     """Run the service until Ctrl-C; prints the URL and, when it made one up, the token."""
+    import socket
+
     import uvicorn
 
+    with socket.socket() as probe:  # a clear message rather than uvicorn's log line and exit(1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise InputError(f"cannot listen on {host}:{port}: {exc.strerror}") from exc
     if token is None:
         token = secrets.token_urlsafe(24)
         print(f"token={token}", flush=True)

@@ -306,3 +306,14 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
     assert session["uid"] == truth_uid(truth) and session["verification_passed"] is True
     assert not outside_3_sigma(session["calibration"], truth)
     store.close()
+
+
+def test_serve_on_a_busy_port_says_so(tmp_path, capsys):
+    from mavcal.service.fleet_cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        code = main(["serve", "--port", str(port), "--token", "t", "--store", f"sqlite:///{tmp_path / 's.db'}"])
+    assert code == 2 and f"cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
