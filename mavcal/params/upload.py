@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from mavcal.errors import LinkError, MavcalError, ParamError
+from mavcal.errors import LinkError, MavcalError, ParamError, UserAbort
 from mavcal.params import files
 from mavcal.params.firmware import firmware
 from mavcal.params.neutral import neutral_plan
@@ -135,7 +135,8 @@ def upload(
     neutral: bool = False,
     current: Mapping[str, float] | None = None,
 ) -> UploadReport:
-    """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong.
+    """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong, UserAbort
+    (after restoring likewise) on Ctrl-C.
 
     ``neutral=True`` is for identity values (:func:`neutralise`): the pre-arm checks are expected
     to fail on them, so they are not applied, and no calibration is force-saved. ``current`` saves a
@@ -170,8 +171,11 @@ def upload(
             vehicle.reboot(timeout=reboot_timeout)
         stage = "reading back"
         _read_back(vehicle, changes)
-    except MavcalError as exc:
-        raise _restore_after_failure(vehicle, current, touched, backup, exc, stage, restore_timeout) from exc
+    except (MavcalError, KeyboardInterrupt) as exc:
+        error = _restore_after_failure(vehicle, current, touched, backup, exc, stage, restore_timeout)
+        if isinstance(exc, KeyboardInterrupt):
+            raise UserAbort(str(error)) from exc
+        raise error from exc
     changed = {n: (current[n], v) for n, v in changes.items()}
     notes = _notes(flavour, {**current, **changes}, touched)
     return UploadReport(backup, changed, rebooted, tuple(steps), tuple(notes))
@@ -189,11 +193,11 @@ def _restore_after_failure(
     current: Mapping[str, float],
     touched: list[str],
     backup: Path,
-    exc: MavcalError,
+    exc: BaseException,
     where: str,
     timeout: float,
 ) -> ParamError:
-    failed = f"upload failed {where}: {exc}"
+    failed = f"upload failed {where}: {str(exc) or 'interrupted by the user'}"
     try:
         restored = _put_back(vehicle, {n: current[n] for n in touched}, timeout)
     except MavcalError as again:

@@ -13,7 +13,7 @@ import pytest
 
 from mavcal.cli import main
 from mavcal.conventions.sensor_model import Affine3
-from mavcal.errors import ParamError
+from mavcal.errors import ParamError, UserAbort
 from mavcal.mavlink_bridge import ParamClient, connect
 from mavcal.params import files
 from mavcal.params.cli import SESSION_FILES
@@ -68,6 +68,12 @@ def bench(sim):
         vehicle.close()
 
 
+def _neutralised(vehicle, folder) -> dict[str, float]:
+    """Neutralise, and return every parameter as it is now (without a second full read of the list)."""
+    report = neutralise(vehicle, folder)
+    return files.read(report.backup).values | {n: after for n, (_, after) in report.changed.items()}
+
+
 def _chain(flavour, params, sensor, instance, source):
     """The stream's chain. The bench's HIGHRES_IMU carries PX4's calibrated mag with no EKF bias at rest,
     so there the firmware chain applies directly (stream_chain refuses PX4 HIGHRES_IMU on real vehicles)."""
@@ -79,9 +85,8 @@ def _chain(flavour, params, sensor, instance, source):
 def test_chains_reproduce_the_streams_and_inverting_equals_neutralising(bench, tmp_path):
     flavour, _, vehicle = bench
     with vehicle.record(RATES) as rec:
-        neutral = neutralise(vehicle, tmp_path)
+        current = _neutralised(vehicle, tmp_path)
         raw = settled_means(rec)
-        current = files.read(neutral.backup).values | {n: after for n, (_, after) in neutral.changed.items()}
         report = upload(vehicle, CALIBRATED[flavour], tmp_path, current=current)
         assert not report.rebooted and report.changed
         params = current | vehicle.params.get_many(list(CALIBRATED[flavour]))
@@ -116,7 +121,7 @@ def test_out_of_range_value_is_refused_before_anything_is_sent(bench, tmp_path):
 
 def test_upload_with_the_link_cut_halfway_restores_the_backup(bench, tmp_path):
     flavour, b, vehicle = bench
-    neutralise(vehicle, tmp_path / "first")  # so that every calibrated value is a change
+    _neutralised(vehicle, tmp_path / "first")  # so that every calibrated value is a change
     # the bridge's own client with short retries, so a dead link is noticed in about a second
     vehicle.params = ParamClient(
         vehicle.link, vehicle.target, lambda: vehicle.identity.param_encoding, attempts=2, timeout=0.5
@@ -161,6 +166,21 @@ def test_a_link_that_never_comes_back_says_how_to_restore_by_hand(sim, tmp_path)
     message = str(err.value)
     assert f"upload failed at {list(values)[2]}" in message and "restoring failed too" in message
     assert "mavcal params restore" in message and str(tmp_path / "params" / "backup-") in message
+
+
+def test_ctrl_c_during_the_upload_restores_and_aborts(bench, tmp_path):
+    flavour, _, vehicle = bench
+    current = _neutralised(vehicle, tmp_path / "first")
+    values = CALIBRATED[flavour]
+
+    def interrupt(name: str, value: float) -> None:
+        if name == list(values)[2]:
+            raise KeyboardInterrupt
+
+    with pytest.raises(UserAbort, match="interrupted by the user; restored 3 parameters"):
+        upload(vehicle, values, tmp_path, on_progress=interrupt, current=current)
+    first = list(values)[:3]
+    assert vehicle.params.get_many(first) == {n: current[n] for n in first}
 
 
 def test_neutralising_reboots_when_a_neutral_value_needs_it(bench, tmp_path):
@@ -212,9 +232,8 @@ def test_projected_fit_uploads_and_the_vehicle_outputs_what_the_projection_predi
     flavour, _, vehicle = bench
     fit = _truth_fit()
     with vehicle.record(RATES) as rec:
-        neutral = neutralise(vehicle, tmp_path)
+        current = _neutralised(vehicle, tmp_path)
         raw = settled_means(rec)
-        current = files.read(neutral.backup).values | {n: after for n, (_, after) in neutral.changed.items()}
         projection = project(flavour, fit, current)
         report = upload(vehicle, projection.values, tmp_path, current=current)
         reported = settled_means(rec)
