@@ -120,7 +120,8 @@ class Rig:
         on_progress: Callable[[dict], None] | None = None,
     ) -> RigLog:
         """Run ``plan`` and return every servo sample taken meanwhile (see :class:`mavcal.samples.RigLog`)."""
-        start = self.present()
+        with self._guarded():
+            start = self.present()
         for i, targets in enumerate(joint_targets(plan, start)):
             for t in targets:
                 self._check_limits(t, f"plan {plan.name!r} segment {i} ({type(plan.segments[i]).__name__})")
@@ -338,14 +339,16 @@ class Rig:
         except KeyboardInterrupt:
             done.append("return to zero skipped (interrupted again)")
         except Exception as exc:  # noqa: BLE001 - safety must go on to the torque-off whatever failed
-            done.append(f"could not finish stopping ({exc})")
+            what = "could not return to zero" if done else "could not stop the motion"
+            done.append(f"{what} ({exc})")
         with _sigint_deferred():
             try:
                 self.bus.set_torque(False)
                 self._torque = False
                 done.append("torque is off")
             except Exception as exc:  # noqa: BLE001
-                done.append(f"TORQUE COULD NOT BE SWITCHED OFF ({exc})")
+                detail = "" if str(exc) in done[-1] else f" ({exc})"
+                done.append(f"TORQUE MAY STILL BE ON: cut the servo power{detail}")
         return ", ".join(done)
 
 

@@ -203,7 +203,9 @@ def test_lost_bus_is_a_clear_rig_error(tmp_path):
         rig = Rig(RigConfig(port=port))
         rig.open()
     t0 = time.monotonic()
-    with pytest.raises(RigError, match=r"lost the servo bus|no status packet"):
+    with pytest.raises(
+        RigError, match=r"(lost the servo bus|no status packet).*TORQUE MAY STILL BE ON: cut the servo power"
+    ):
         rig.run(pl.verify_plan())
     assert time.monotonic() - t0 < 10.0
     rig.close()
