@@ -30,9 +30,9 @@ def cpu() -> float:
     return time.process_time()
 
 
-def poll(port: str, seconds: float, read_block_s: float, rate_hz: float = 50.0) -> str:
+def poll(port: str, seconds: float, read_block_s: float, rate_hz: float = 50.0, baud: int = 57600) -> str:
     cfg = RigConfig(port=port)
-    bus = ServoBus(port, cfg.baud, {a: cfg.joints[a].id for a in AXES}, read_block_s=read_block_s)
+    bus = ServoBus(port, baud, {a: cfg.joints[a].id for a in AXES}, read_block_s=read_block_s)
     bus.open()
     bus.check()
     n, busy, t_next = 0, 0.0, time.monotonic()
@@ -49,6 +49,16 @@ def poll(port: str, seconds: float, read_block_s: float, rate_hz: float = 50.0) 
     wall, used = time.monotonic() - w0, cpu() - c0
     bus.close()
     return f"{n / wall:5.1f} Hz, sync-read {busy / n * 1e3:5.1f} ms, CPU {used / wall * 100:5.1f} % of a core"
+
+
+def set_servo_baud(port: str, baud_from: int, register_value: int) -> None:
+    """Write every servo's Baud Rate(8) (EEPROM, torque off), as one would once with Dynamixel Wizard."""
+    bus = ServoBus(port, baud_from, {a: RigConfig().joints[a].id for a in AXES})
+    bus.open()
+    for name, dxl_id in zip(bus.names, bus.ids, strict=True):
+        bus._write(name, dxl_id, 64, 1, 0)
+        bus._write(name, dxl_id, 8, 1, register_value)
+    bus.close()
 
 
 def plan_run(port: str) -> str:
@@ -69,6 +79,9 @@ def main() -> None:
             busy = f"failed: {exc}"
         print(f"50 Hz polling, SDK busy-wait (timeout 0): {busy}")
         print(f"Rig.run(verify plan, speedup 10):      {plan_run(port)}")
+        set_servo_baud(port, 57600, 3)
+        print(f"100 Hz polling at 1 Mbps (ours):        {poll(port, seconds, 0.005, rate_hz=100.0, baud=1_000_000)}")
+        set_servo_baud(port, 1_000_000, 1)
 
 
 if __name__ == "__main__":

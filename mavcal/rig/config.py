@@ -20,6 +20,9 @@ Schema (every key optional; the values shown are the defaults)::
     max_deg = 180.0
 
 Angles are in degrees in the file (people write it) and radians in :class:`RigConfig`'s helpers.
+At 57600 baud one sync-read of the three servos takes about 17 ms on the wire, so polls top out near
+50 Hz; for faster polling set the servos' Baud Rate(8) to 1 Mbps (e.g. with Dynamixel Wizard) and
+``baud = 1000000`` here (measured: 97 Hz at 1 Mbps, bench/rig_cpu.py).
 """
 
 from __future__ import annotations
