@@ -41,6 +41,7 @@ import tomli_w
 from mavcal.errors import InputError
 from mavcal.rig.config import AXES, RigConfig
 from mavcal.rig.driver import DPS2_PER_ACCELERATION_UNIT, DPS_PER_VELOCITY_UNIT, acceleration_units, velocity_units
+from mavcal.rig.kinematics import near_gimbal_lock
 
 #: Fastest joint rate a plan may ask for (the XL330's no-load speed is about 600 deg/s at 5 V).
 MAX_RATE_DPS = 600.0
@@ -333,7 +334,8 @@ def describe(seg: Segment) -> str:
     """One line per segment, for `mavcal plan show`."""
     if isinstance(seg, StaticPose):
         r, p, y = np.rad2deg(seg.euler)
-        return f"static  roll {r:7.2f}  pitch {p:7.2f}  yaw {y:7.2f} deg  hold {seg.samples} samples"
+        lock = "  (gimbal lock: roll and yaw turn about one axis)" if near_gimbal_lock(np.array(seg.euler)) else ""
+        return f"static  roll {r:7.2f}  pitch {p:7.2f}  yaw {y:7.2f} deg  hold {seg.samples} samples{lock}"
     if isinstance(seg, Rotation):
         return f"rotate  {seg.axis:5s} by {seg.angle_deg:+8.2f} deg at {seg.rate_dps:g} deg/s"
     return f"sweep   {len(seg.poses)} poses at {seg.rate_dps:g} deg/s"

@@ -26,3 +26,9 @@ def test_plan_show_bad_plan_exits_2(tmp_path, capsys):
 def test_rig_check_needs_a_port(capsys):
     assert main(["rig", "check"]) == 2
     assert "--rig PORT or --rig-config FILE" in capsys.readouterr().err
+
+
+def test_plan_show_flags_gimbal_lock_poses(capsys):
+    assert main(["plan", "show", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("gimbal lock") == 2 + 2 * 37  # the +-90 deg pitch poses and the sphere's poles
