@@ -160,8 +160,10 @@ class _Builder:
             self.values["CUST_ROT_ENABLE"] = 1.0
 
     def external_ardupilot_compass(self, i: int, target: np.ndarray) -> None:
+        """CUST_ROT2 for the first external compass that needs it; any other keeps its nearest enum."""
         code, distance = nearest_enum(ARDUPILOT_ENUM, target)
-        if distance > ENUM_TOLERANCE and self.custom and "CUST_ROT2_ROLL" in self.current:
+        free = "CUST_ROT2_ROLL" not in self.values and "CUST_ROT2_ROLL" in self.current
+        if distance > ENUM_TOLERANCE and self.custom and free:
             self._custom_ardupilot(2, target)
             code = 102
         self.values[ardupilot.compass_orient_name(i)] = float(code)
@@ -247,16 +249,20 @@ LOST_PARTS = {"acc": ("cross", "misalignment"), "gyro": ("scale", "cross", "misa
 def _lost_parts(sensor: str, q: np.ndarray) -> str:
     """Name the unrepresentable parts of q, the fit's matrix with the held rotation taken out.
 
-    Normalised ``C = diag(q)^-1/2 q diag(q)^-1/2``: its symmetric off-diagonal is cross-axis coupling,
-    its skew part a rotation the shared/fixed rotation does not follow; ``diag(q) - 1`` is scale.
+    Normalised ``C = diag(q)^-1/2 q diag(q)^-1/2``: its symmetric off-diagonal is cross-axis coupling;
+    the rotation in q's polar decomposition is what the shared/fixed rotation does not follow;
+    ``diag(q) - 1`` is scale.
     """
     d = np.sqrt(np.abs(np.diag(q)))
-    c = q / np.outer(d, d)
-    sym, skew = _sym(c), 0.5 * (c - c.T)
+    sym = _sym(q / np.outer(d, d))
     size = {
         "scale": (np.abs(np.diag(q) - 1).max() * 100, "% scale", 1e-3),
         "cross": (np.abs(sym - np.diag(np.diag(sym))).max() * 100, "% cross-axis", 1e-3),
-        "misalignment": (np.degrees(np.linalg.norm([skew[2, 1], skew[0, 2], skew[1, 0]])), "deg misalignment", 1e-4),
+        "misalignment": (
+            np.degrees(Rotation.from_matrix(scipy.linalg.polar(q)[0]).magnitude()),
+            "deg misalignment",
+            1e-4,
+        ),
     }
     parts = [f"{_fmt(size[p][0])} {size[p][1]}" for p in LOST_PARTS[sensor] if size[p][0] > size[p][2]]
     return " and ".join(parts) or "offset"

@@ -113,6 +113,16 @@ def test_ardupilot_external_compass_gets_its_own_custom_rotation(ap_params):
     assert result.losses[0].exact
 
 
+def test_two_external_compasses_do_not_share_one_custom_rotation():
+    from tests.params.conftest import ardupilot_defaults
+
+    current = ardupilot_defaults(n_compass=3)  # compasses 1 and 2 are external
+    fit = {("mag", i): Affine3(_rot(0, 0, 10.0 * i), [0.05, 0, 0]) for i in (1, 2)}
+    result = project("ardupilot", fit, current)
+    assert result.values["COMPASS_ORIENT2"] == 102 and result.values["COMPASS_ORIENT3"] == 0
+    assert result.losses[0].exact and "20 deg misalignment: up to 20 deg of heading error" in result.losses[1].message
+
+
 def test_compass_scale_outside_the_diagonal_range_uses_compass_scale(ap_params):
     fit = {("mag", 0): Affine3(1.3 * np.eye(3), [0.1, 0, 0])}
     values = project("ardupilot", fit, ap_params).values
