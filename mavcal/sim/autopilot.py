@@ -7,6 +7,11 @@ shared/reference/ardupilot_observed.md: only HEARTBEAT until a stream is asked f
 faster than the loop allows are denied; a reboot silences the link, restarts the boot clock and
 clears the streams. Every timestamp is FC time: simulated time since boot, with the truth's clock
 offset and drift.
+
+Known simplifications: HIGHRES_IMU carries the mag in gauss as the MAVLink spec says (the ArduPilot
+snapshot in autopilot_facts.md sent microgauss, fixed upstream by PR #32286); there is no SCALED_IMU3;
+the compass reads from the first sample (the real one reads 0 for a few seconds); PX4 streams nothing
+until asked, like ArduPilot (a real PX4 has default rates).
 """
 
 from __future__ import annotations
@@ -280,9 +285,8 @@ class Autopilot:
             handler = getattr(self, f"_on_{kind.lower()}", None)
             if handler is None:
                 continue
-            target = getattr(msg, "target_system", 1)
-            if target not in (0, 1):
-                continue
+            if getattr(msg, "target_system", 1) not in (0, 1) or getattr(msg, "target_component", 1) not in (0, 1):
+                continue  # addressed to another vehicle or component
             handler(t, msg)
 
     def _on_timesync(self, t: float, msg) -> None:

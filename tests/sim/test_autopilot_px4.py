@@ -67,9 +67,10 @@ def test_identifies_as_px4_with_bytewise_params(px4):
 
 def test_a_type_mismatch_gets_no_reply(px4):
     _, conn = px4
-    assert param_set(conn, "CAL_ACC0_XOFF", 0.3, INT32, timeout=1.0) == []
-    assert param_set(conn, "SENS_BOARD_ROT", 8.0, REAL32, timeout=1.0) == []
-    assert param_set(conn, "NO_SUCH_PARAM", 1.0, REAL32, timeout=1.0) == []
+    assert param_set(conn, "CAL_ACC0_XOFF", 0.3, INT32, timeout=0.5) == []
+    assert param_set(conn, "SENS_BOARD_ROT", 8.0, REAL32, timeout=0.5) == []
+    assert param_set(conn, "NO_SUCH_PARAM", 1.0, REAL32, timeout=0.5) == []
+    assert param_read(conn, "CAL_ACC0_XOFF").param_value == 0.0  # nothing was written
 
 
 def test_accel_offset_and_board_rotation_follow_px4s_formula(px4):

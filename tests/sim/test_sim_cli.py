@@ -5,14 +5,16 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 import tomllib
 
 import pytest
-from simbench import run_bench
+from simbench import free_udp_port, run_bench
 
 from mavcal.cli import main
 from mavcal.errors import InputError
 from mavcal.sim.truth import Truth
+from sim.fc_client import mavutil
 
 
 def sim(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
@@ -71,7 +73,16 @@ def test_the_program_exits_2_with_one_line_and_no_traceback(tmp_path):
     assert out.stderr.strip().count("\n") == 0 and "link.loss" in out.stderr and "Traceback" not in out.stderr
 
 
-def test_sigterm_stops_the_sim_cleanly():
-    with run_bench(speedup=5) as bench:
+def test_udpin_endpoint_answers_the_peer_it_heard_and_sigterm_stops_cleanly():
+    port = free_udp_port()
+    with run_bench(speedup=5, extra=["--mavlink", f"udpin:127.0.0.1:{port}"]) as bench:
+        assert bench.mavlink == f"udpin:127.0.0.1:{port}"
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+        deadline = time.monotonic() + 20
+        heartbeat = None
+        while heartbeat is None and time.monotonic() < deadline:
+            conn.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS heartbeat: now the sim knows where we are
+            heartbeat = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert heartbeat is not None and heartbeat.get_srcSystem() == 1
         bench.process.send_signal(signal.SIGTERM)
         assert bench.process.wait(timeout=10) == 0

@@ -1,0 +1,101 @@
+"""The virtual FC's firmware rules in-process: correction formulas, parameter casts, boot gyro cal."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from mavcal.sim.firmware import ArduPilot, Px4
+from mavcal.sim.gyro_cal import BootGyroCal
+from mavcal.sim.parameters import INT8, INT32, REAL32
+from mavcal.sim.truth import Truth
+
+
+def f32(v: float) -> bytes:
+    return struct.pack("<f", v)
+
+
+@pytest.fixture
+def ap():
+    return ArduPilot(Truth.ideal(), None)
+
+
+def test_ardupilot_accel_matches_the_observed_example(ap):
+    # ardupilot_observed.md: true x 8.4928, INS_ACCOFFS_X 0.5, INS_ACCSCAL_X 1.05 -> 8.3924
+    ap.handle_set("INS_ACCOFFS_X", f32(0.5), REAL32)
+    ap.handle_set("INS_ACCSCAL_X", f32(1.05), REAL32)
+    y = ap.correct_accel(0, np.array([[8.4928, 0.0, -9.8]]))
+    assert y[0, 0] == pytest.approx(8.3924, abs=1e-4)
+    assert y[0, 2] == pytest.approx((-9.8 - 0.001) * 1.001, abs=1e-6)
+
+
+def test_ardupilot_compass_adds_the_offset_then_scales_then_the_matrix(ap):
+    for name, value in [
+        ("COMPASS_OFS_X", 50.0),
+        ("COMPASS_DIA_Y", 1.1),
+        ("COMPASS_ODI_X", 0.05),
+        ("COMPASS_SCALE", 1.2),
+    ]:
+        ap.handle_set(name, f32(value), REAL32)
+    raw = np.array([[0.2, -0.1, 0.4]])
+    m = np.array([[1.0, 0.05, 0.0], [0.05, 1.1, 0.0], [0.0, 0.0, 1.0]])
+    expected = m @ (1.2 * (raw[0] * 1000 + [50.0, 0, 0])) / 1000
+    assert ap.correct_mag(0, raw)[0] == pytest.approx(expected, rel=1e-6)
+    ap.handle_set("COMPASS_SCALE", f32(2.0), REAL32)  # outside [1/1.5, 1.5]: not applied
+    assert ap.correct_mag(0, raw)[0] == pytest.approx(expected / 1.2, rel=1e-6)
+
+
+@pytest.mark.parametrize(("value", "stored"), [(2.6, 2), (-2.6, -2), (1.995, 2), (300.0, 127), (-300.0, -128)])
+def test_ardupilot_integer_set_is_a_rounded_clamped_c_cast(ap, value, stored):
+    assert ap.handle_set("COMPASS_ORIENT", f32(value), REAL32) == ["COMPASS_ORIENT"]
+    assert ap.params["COMPASS_ORIENT"] == stored
+    assert ap.wire_value("COMPASS_ORIENT") == (float(stored), INT8)
+
+
+def test_ardupilot_ignores_unknown_names_and_non_finite_values(ap):
+    assert ap.handle_set("NOPE", f32(1.0), REAL32) is None
+    assert ap.handle_set("INS_ACCOFFS_X", f32(math.nan), REAL32) is None
+    assert ap.params["INS_ACCOFFS_X"] == 0.001
+
+
+def test_px4_uses_a_calibration_slot_only_for_its_device_id():
+    fw = Px4(Truth.ideal(), None)
+    fw.handle_set("CAL_ACC0_XOFF", f32(0.2), REAL32)
+    x = np.array([[1.0, 2.0, -9.0]])
+    assert fw.correct_accel(0, x)[0] == pytest.approx([0.8, 2.0, -9.0])
+    fw.handle_set("CAL_ACC0_ID", struct.pack("<i", 12345), INT32)
+    assert fw.correct_accel(0, x)[0] == pytest.approx([1.0, 2.0, -9.0])  # no slot matches: uncalibrated
+    value, ptype = fw.wire_value("CAL_ACC0_ID")
+    assert ptype == INT32 and struct.unpack("<i", struct.pack("<f", value))[0] == 12345
+
+
+def test_params_persist_in_the_state_dir(tmp_path):
+    ArduPilot(Truth.ideal(), tmp_path).handle_set("INS_GYROFFS_Z", f32(0.25), REAL32)
+    assert ArduPilot(Truth.ideal(), tmp_path).params["INS_GYROFFS_Z"] == pytest.approx(0.25)
+
+
+def test_boot_gyro_cal_converges_when_still_and_waits_while_moving():
+    rate, offset = 400.0, np.array([0.1, -0.2, 0.05])
+    cal = BootGyroCal(1, rate)
+    rng = np.random.default_rng(0)
+    for k in range(8):  # 2 s of a swinging plate: accel means jump between windows
+        accel = np.tile([0.0, 3.0 * (k % 2), -9.8], (200, 1))
+        cal.feed([offset + rng.normal(0, 0.01, (200, 3))], [accel])
+    assert cal.result is None
+    for _ in range(4):
+        cal.feed([offset + rng.normal(0, 0.001, (200, 3))], [np.tile([0.0, 0.0, -9.8], (200, 1))])
+    assert cal.converged and cal.result[0] == pytest.approx(offset, abs=1e-3)
+
+
+def test_truth_round_trips_and_the_ideal_truth_is_noise_free():
+    for truth in (Truth.ideal(), Truth.default(3)):
+        assert Truth.from_dict(truth.to_dict()).to_dict() == truth.to_dict()
+    ideal = Truth.ideal()
+    assert all(i.accel_noise_density == i.gyro_noise_density == 0 for i in ideal.imu)
+    assert all(c.noise == 0 for c in ideal.compass)
+    field = ideal.earth.field_ned
+    assert np.linalg.norm(field) == pytest.approx(0.4595)
+    assert math.degrees(math.atan2(field[2], math.hypot(field[0], field[1]))) == pytest.approx(56.3)
