@@ -89,15 +89,15 @@ def wait_for_fc(
             break
         try:
             vehicle = connect(connection, timeout=min(left, 5.0))
-        except LinkError:
+            try:
+                uid = int(vehicle.identity.uid)
+            finally:
+                vehicle.close()
+        except LinkError:  # nothing there yet, or the board went away while it was being asked
             continue
-        try:
-            uid = int(vehicle.identity.uid)
-        finally:
-            vehicle.close()
-        if (expected is None and uid not in handled) or uid == expected:
+        if uid and ((expected is None and uid not in handled) or uid == expected):
             return uid
-        seen = uid
+        seen = uid  # the previous board (or one without a uid): keep waiting for the swap
         stop.wait(0.2)
     if stop.is_set():
         raise UserAbort("batch stopped while waiting for the next FC")
@@ -217,13 +217,14 @@ class BatchRunner:
         batch = self.manifest.batch
         self.store.set_entry(self.batch, vehicle.name, RUNNING, rig=rig.name)
         connection = vehicle.connection or rig.fc
+        detected: int | None = None
         try:
             self.operator(rig, vehicle)
             if batch.mount == "detect":
                 with self._lock:
                     handled = set(self._handled)
                 self._emit(rig, vehicle, {"phase": "waiting for FC"})
-                wait_for_fc(
+                detected = wait_for_fc(
                     connection,
                     handled=handled,
                     expected=vehicle.uid,
@@ -271,14 +272,15 @@ class BatchRunner:
             self.store.set_entry(self.batch, vehicle.name, FAILED)
             if not isinstance(exc, MavcalError):
                 traceback.print_exc()
-            return VehicleOutcome(vehicle.name, rig.name, FAILED, session_id, None, code, message)
+            with self._lock:
+                self._handled.update([detected] if detected else [])
+            return VehicleOutcome(vehicle.name, rig.name, FAILED, session_id, detected, code, message)
         self.store.finish_session(session_id, result)
         session = self.store.session(session_id)
         status = DONE if session["ok"] else FAILED
         self.store.set_entry(self.batch, vehicle.name, status)
-        if session["uid"] is not None:
-            with self._lock:
-                self._handled.add(session["uid"])
+        with self._lock:  # this board is done with, even if the session never learnt its uid
+            self._handled.update(uid for uid in (detected, session["uid"]) if uid)
         return _outcome(vehicle.name, rig.name, status, session)
 
     def _emit(self, rig: RigSpec, vehicle: VehicleSpec, event: dict[str, Any]) -> None:

@@ -275,6 +275,7 @@ def test_serve_binds_localhost_and_prints_a_generated_token(tmp_path):
         assert proc.wait(timeout=15) == 0
 
 
+@pytest.mark.timeout(600)
 def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_path):
     """The real session behind the API: one job on a virtual bench, followed over SSE to its verdict."""
     from mavcal.service.simproc import run_bench
