@@ -114,6 +114,11 @@ def test_plan_logged_within_encoder_error(tmp_path):
         held = log.joints[log.segment == i]
         assert len(held) >= 2 and not log.moving[log.segment == i].any()
         assert np.all(np.abs(held - np.array(plan.segments[i].euler)) <= tol)
+        span = np.ptp(log.t_servo[log.segment == i])  # no FC: 30 samples at 100 Hz on the servo clock
+        assert 0.3 <= span < 0.3 + 2.0
+    for i in (1, 2):  # a motion starts only once the servos stand still (a hold starts on that very sample)
+        first = np.flatnonzero(log.segment == i)[0]
+        assert not log.moving[first - 1]
     rot = log.segment == 1
     assert np.allclose(log.joints[rot][-1], D([30.0, -20.0, -80.0]), atol=tol)
     cruise = log.joint_rates[rot][np.abs(log.joint_rates[rot][:, 2]) > 0]
