@@ -188,8 +188,12 @@ class Vehicle:
         return (msg.get_srcSystem(), msg.get_srcComponent()) == self.target
 
     # -- commands --------------------------------------------------------------------------
-    def command_long(self, command: int, *params: float, timeout: float = 3.0) -> int:
-        """Send COMMAND_LONG (resent each second, confirmation counting up) and return the MAV_RESULT."""
+    def command_long(self, command: int, *params: float, timeout: float = 3.0, resend: bool = True) -> int:
+        """Send COMMAND_LONG (resent each second, confirmation counting up) and return the MAV_RESULT.
+
+        ``resend=False`` for commands the autopilot acknowledges only when done (gyro calibration):
+        a resent one would start it again.
+        """
         if len(params) > 7:
             raise InputError(f"COMMAND_LONG takes at most 7 parameters, got {len(params)}")
         values = [float(p) for p in params] + [0.0] * (7 - len(params))
@@ -199,14 +203,14 @@ class Vehicle:
             confirmation = 0
             while time.monotonic() < deadline:
                 link.send(link.mav.command_long_encode(*self.target, command, confirmation, *values))
-                resend = min(deadline, time.monotonic() + 1.0)
+                next_send = min(deadline, time.monotonic() + 1.0) if resend else deadline
                 while True:
-                    got = wait_for(q, lambda m: self._from_vehicle(m) and m.command == command, resend)
+                    got = wait_for(q, lambda m: self._from_vehicle(m) and m.command == command, next_send)
                     if got is None:
                         break
                     if got[0].result != MAV_RESULT_IN_PROGRESS:
                         return int(got[0].result)
-                    resend = deadline  # in progress: stop resending, wait for the final answer
+                    next_send = deadline  # in progress: stop resending, wait for the final answer
                 confirmation = min(confirmation + 1, 255)
         raise LinkError(f"{link.endpoint.text}: no COMMAND_ACK for {_command_name(command)} within {timeout:g} s")
 

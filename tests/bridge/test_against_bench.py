@@ -191,3 +191,26 @@ def test_mavsdk_sets_and_verifies_what_pymavlink_reads_back(request, flavour, fl
         assert plain.params.get(int_name) == 6
         assert plain.params.get(float_name) == float(np.float32(0.1234))
         plain.params.set_many(original)
+
+
+def test_a_denied_rate_is_reported_and_bad_rates_are_input_errors(ap):
+    with connect(ap.fc) as vehicle:
+        with pytest.raises(InputError, match="unknown MAVLink message 'RAW_IMUU'"):
+            vehicle.record({"RAW_IMUU": 100})
+        with pytest.raises(InputError, match="must be in"):
+            vehicle.record({"RAW_IMU": -5})
+        rec = vehicle.record({"SCALED_IMU": 400, "SCALED_IMU2": 50})  # 400 Hz: faster than 0.8 x the loop
+        assert _wait(lambda: rec.count("acc", 1) >= 20, 10.0)
+        report = {s.message: s for s in rec.rate_report()}
+        assert report["SCALED_IMU"].result == "denied" and not report["SCALED_IMU"].ok
+        assert "denied" in str(report["SCALED_IMU"])
+        assert report["SCALED_IMU2"].ok and rec.series("acc", 1).source == "SCALED_IMU2"
+        rec.stop()
+
+
+def test_command_long_returns_the_autopilots_result(ap):
+    with connect(ap.fc) as vehicle:
+        assert vehicle.command_long(241, 1, timeout=20.0, resend=False) == 0  # gyro cal: ACK when done
+        assert vehicle.command_long(31000, 1, 2, 3) == 3  # an unknown command: UNSUPPORTED
+        with pytest.raises(InputError, match="at most 7"):
+            vehicle.command_long(241, *range(8))
