@@ -71,7 +71,7 @@ class Envelope:
 
 @dataclass(frozen=True)
 class Loss:
-    """What the autopilot cannot hold of one sensor's fit.
+    """What the autopilot cannot hold of one sensor's fit (messages number instances from 1).
 
     ``residual`` maps the fully calibrated value to what the autopilot will output instead
     (identity when nothing is lost); ``worst_deg`` is its largest angle error over the envelope
@@ -120,14 +120,13 @@ def _sym(m: np.ndarray) -> np.ndarray:
 def _positive_definite(s: np.ndarray, sensor: str, instance: int) -> None:
     if np.linalg.eigvalsh(s).min() <= 0:
         raise ParamError(
-            f"{LABEL[sensor]} {instance}: its soft-iron matrix is not positive definite under the chosen rotation"
+            f"{LABEL[sensor]} {instance + 1}: its soft-iron matrix is not positive definite under the chosen rotation"
         )
 
 
 class _Builder:
     def __init__(self, flavour: str, current: Params, allow_custom_rotation: bool) -> None:
         self.flavour = flavour
-        self.fw = firmware(flavour)
         self.current = current
         self.custom = allow_custom_rotation
         self.values: dict[str, float] = {}
@@ -188,14 +187,16 @@ class _Builder:
         r = self.imu_rotation("acc", i, scipy.linalg.polar(k.A)[0])
         d = np.diag(r.T @ k.A)
         if (d <= 0).any():
-            raise ParamError(f"accelerometer {i}: an axis points against the board rotation (scale {d.min():.3g} <= 0)")
+            raise ParamError(
+                f"accelerometer {i + 1}: an axis points against the board rotation (scale {d.min():.3g} <= 0)"
+            )
         a = r @ np.diag(d)
         offset = -np.linalg.solve(a, _refit_constant(k, a, truth))
         if self.flavour == "ardupilot":
             if not any(f32(v) for v in offset):
                 offset[0] = NONZERO_ACCEL_OFFSET
                 self.notes.append(
-                    f"accelerometer {i}: X offset set to {NONZERO_ACCEL_OFFSET} m/s², not 0, for the pre-arm check"
+                    f"accelerometer {i + 1}: X offset set to {NONZERO_ACCEL_OFFSET} m/s², not 0, for the pre-arm check"
                 )
             names = ardupilot.accel_offset_names(i), ardupilot.accel_scale_names(i)
         else:
@@ -219,7 +220,7 @@ class _Builder:
         lo, hi = ardupilot.COMPASS_SCALE_RANGE
         scale = 0.0 if ((diag >= 0.8) & (diag <= 1.2)).all() else float(diag.mean())
         if scale and not lo <= scale <= hi:
-            raise ParamError(f"compass {i}: its mean scale {scale:.3g} is outside COMPASS_SCALE's [{lo:.3f}, {hi}]")
+            raise ParamError(f"compass {i + 1}: its mean scale {scale:.3g} is outside COMPASS_SCALE's [{lo:.3f}, {hi}]")
         m = s_m / (scale or 1.0)
         self.values.update(dict(zip(ardupilot.compass_offset_names(i), ofs / MGAUSS, strict=True)))
         self.values.update(dict(zip(ardupilot.compass_diagonal_names(i), np.diag(m), strict=True)))
@@ -316,12 +317,12 @@ def project(
     slot = {key: fw.storage_instance(current, *key) for key in fit}  #: the parameter block of each stream
     for (sensor, i), k in fit.items():
         if slot[(sensor, i)] not in fw.instances(current, sensor):
-            raise ParamError(f"{fw.NAME} has no {LABEL[sensor]} {i} (its calibration parameters are missing)")
+            raise ParamError(f"{fw.NAME} has no {LABEL[sensor]} {i + 1} (its calibration parameters are missing)")
         if not (np.isfinite(k.A).all() and np.isfinite(k.c).all()):
-            raise ParamError(f"{LABEL[sensor]} {i}: the fit has non-finite numbers (K or b)")
+            raise ParamError(f"{LABEL[sensor]} {i + 1}: the fit has non-finite numbers (K or b)")
         if np.linalg.det(k.A) <= 0:
             raise ParamError(
-                f"{LABEL[sensor]} {i}: the fit is a reflection (det K = {np.linalg.det(k.A):.3g}); no rotation and "
+                f"{LABEL[sensor]} {i + 1}: the fit is a reflection (det K = {np.linalg.det(k.A):.3g}); no rotation and "
                 "positive scales can hold it: fix the driver orientation or the data frame upstream"
             )
     b = _Builder(flavour, current, allow_custom_rotation)

@@ -52,16 +52,17 @@ def test_fit_without_cross_axis_is_held_exactly(flavour, seed, ap_params, px4_pa
         assert result.reboot == () and result.values["SENS_BOARD_ROT"] == 0
 
 
-@settings(max_examples=25, deadline=None)
-@given(st.integers(0, 10_000))
-def test_any_representable_fit_round_trips(seed):
-    from tests.params.conftest import px4_defaults
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from(FLAVOURS))
+def test_any_representable_fit_round_trips(seed, flavour):
+    from tests.params.conftest import ardupilot_defaults, px4_defaults
 
-    current = px4_defaults()
-    fit = _representable_fit(seed, "px4")
-    values = project("px4", fit, current).values
+    current = ardupilot_defaults() if flavour == "ardupilot" else px4_defaults()
+    fw = ardupilot if flavour == "ardupilot" else px4
+    fit = _representable_fit(seed, flavour)
+    values = project(flavour, fit, current).values
     for key, k in fit.items():
-        held = px4.chain(current | values, *key)
+        held = fw.chain(current | values, *key)
         assert np.allclose(held.A, k.A, atol=1e-9) and np.allclose(held.c, k.c, atol=1e-9)
 
 
@@ -136,12 +137,12 @@ def test_a_reflection_is_refused(px4_params):
 
 
 def test_a_fit_with_nan_is_refused(ap_params):
-    with pytest.raises(ParamError, match="gyro 0: the fit has non-finite"):
+    with pytest.raises(ParamError, match="gyro 1: the fit has non-finite"):
         project("ardupilot", {("gyro", 0): Affine3(np.eye(3), [np.nan, 0, 0])}, ap_params)
 
 
 def test_an_instance_the_vehicle_lacks_is_refused(ap_params):
-    with pytest.raises(ParamError, match="no accelerometer 2"):
+    with pytest.raises(ParamError, match="no accelerometer 3"):
         project("ardupilot", {("acc", 2): Affine3()}, ap_params)
 
 
