@@ -57,10 +57,13 @@ def fit_forward_robust(x, y, cov, reject: bool, min_points: int):
         if not reject:
             return fit, used, rejected
         out = mad_outliers(np.sqrt(np.mean(fit.residuals**2, axis=1)))
-        if out.size == 0 or len(used) - out.size < min_points or len(rejected) > len(x) // 4:
+        keep = np.delete(used, out)
+        if out.size == 0 or len(keep) < min_points or len(rejected) + out.size > len(x) // 4:
             return fit, used, rejected
+        if np.linalg.matrix_rank(fit_forward(x[keep], y[keep], cov[keep]).design) < 12:
+            return fit, used, rejected  # never reject what makes the model unobservable
         rejected.extend(int(i) for i in used[out])
-        used = np.delete(used, out)
+        used = keep
 
 
 def linear_sensor_fit(sensor, instance, method, fit, used, rejected, what, extras=None) -> SensorFit:

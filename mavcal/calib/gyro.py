@@ -45,10 +45,12 @@ def fit_gyro(
     """
     if any(p.sensor != "gyro" for p in statics):
         raise InputError("gyro fit was given static poses of another sensor")
+    n_given = len(motions)
+    motions = [m for m in motions if m.single_joint]  # multi-joint paths have no fixed axis
     axes = np.array([m.rotation / (np.linalg.norm(m.rotation) or 1.0) for m in motions]).reshape(-1, 3)
     if len(motions) < 3 or np.linalg.matrix_rank(axes, tol=0.2) < 3:
         raise FitQualityError(
-            f"gyro fit needs rotations about three independent axes, got {len(motions)} motion(s)"
+            f"gyro fit needs single-joint rotations about three independent axes, got {len(motions)}"
             + (f" spanning {np.linalg.matrix_rank(axes, tol=0.2)} axis direction(s)" if motions else "")
         )
     x = np.array([np.zeros(3) for _ in statics] + [m.reference_rate for m in motions])
@@ -58,7 +60,7 @@ def fit_gyro(
     if not np.all(np.isfinite(y)):
         raise InputError("gyro data contain NaN or inf")
     fit, used, rejected = fit_forward_robust(x, y, cov, reject, 6)
-    extras = {"n_static": len(statics), "n_motions": len(motions)}
+    extras = {"n_static": len(statics), "n_motions": len(motions), "n_multi_joint_skipped": n_given - len(motions)}
     inst = instance if instance is not None else (motions[0].instance if motions else 0)
     result = linear_sensor_fit("gyro", inst, "rotations", fit, used, rejected, "gyro fit", extras)
     if accel is not None:

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import minimize
+from scipy.stats import norm
 
 from mavcal.conventions.frames import body_rates
 from mavcal.errors import InputError
@@ -58,6 +60,11 @@ class Motion:
     cov: np.ndarray  #: (3, 3) covariance of the mean rate integral/duration from sensor noise
 
     @property
+    def single_joint(self) -> bool:
+        """One joint moved: the body axis was fixed and ``rotation`` is exact."""
+        return int(np.sum(np.abs(self.joint_delta) > 1e-3)) == 1
+
+    @property
     def mean_rate(self) -> np.ndarray:
         return self.integral / self.duration
 
@@ -77,6 +84,29 @@ def truncation_corrected(xyz: np.ndarray, quantum: float) -> np.ndarray:
     if quantum <= 0:
         return xyz
     return xyz + np.sign(xyz) * (quantum / 2)
+
+
+def truncated_gaussian_mean(values: np.ndarray, quantum: float) -> float:
+    """Maximum-likelihood mean of Gaussian samples the firmware truncated toward zero to ``quantum``.
+
+    Each reading k*q says the value lay in [k q, (k+1) q) for k > 0, ((k-1) q, k q] for k < 0 and
+    (-q, q) for k = 0; fitting mean and spread to those interval counts removes the bias the
+    midpoint rule leaves near zero, where the zero step is twice as wide.
+    """
+    v = np.asarray(values, float) / quantum  # raw steps, or their midpoints (k + sign(k)/2)
+    k = (np.sign(v) * np.floor(np.abs(v) + 1e-9)).astype(int)
+    ks, counts = np.unique(k, return_counts=True)
+    lo = np.where(ks > 0, ks, np.where(ks < 0, ks - 1, -1)) * quantum
+    hi = np.where(ks > 0, ks + 1, np.where(ks < 0, ks, 1)) * quantum
+    mid = truncation_corrected(k * quantum, quantum)
+    start = np.array([mid.mean(), np.log(max(mid.std(), quantum / 4))])
+
+    def nll(p: np.ndarray) -> float:
+        mu, sd = p[0], np.exp(p[1])
+        prob = norm.cdf((hi - mu) / sd) - norm.cdf((lo - mu) / sd)
+        return -float(np.sum(counts * np.log(np.maximum(prob, 1e-300))))
+
+    return float(minimize(nll, start, method="Nelder-Mead", options={"xatol": quantum * 1e-6, "fatol": 1e-9}).x[0])
 
 
 def correlation_factor(x: np.ndarray, max_lag: int = 50) -> float:
@@ -122,12 +152,11 @@ def _runs(mask: np.ndarray, segment: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _windowed_variance(x: np.ndarray, window: int) -> np.ndarray:
-    """Sum over axes of the centred moving variance (imu_tk's static detector)."""
+    """Sum over axes of the centred moving variance (imu_tk's static detector), edges replicated."""
     window = max(2, min(window, len(x)))
-    kernel = np.ones(window) / window
-    mean = np.stack([np.convolve(x[:, a], kernel, mode="same") for a in range(3)], axis=1)
-    mean2 = np.stack([np.convolve(x[:, a] ** 2, kernel, mode="same") for a in range(3)], axis=1)
-    return np.maximum(mean2 - mean**2, 0.0).sum(axis=1)
+    var = np.lib.stride_tricks.sliding_window_view(x, window, axis=0).var(axis=-1).sum(axis=1)
+    before = (window - 1) // 2
+    return np.pad(var, (before, len(x) - len(var) - before), mode="edge")
 
 
 def _longest_true(mask: np.ndarray) -> slice:
@@ -189,7 +218,8 @@ def find_statics(
         return []
     variances = [_windowed_variance(xyz[sel], window) for _, sel, _ in candidates]
     baseline = float(np.median([np.median(v) for v in variances]))
-    floor = 3 * (series.quantum**2 / 12) + 1e-18
+    # noise-free or int16-flat data: allow rounding-level variance and a quantisation step's worth
+    floor = 3 * (series.quantum**2 / 12) + 1e-12 * float(np.median(np.sum(xyz**2, axis=1)))
     poses = []
     for (index, sel, rig_sel), var in zip(candidates, variances, strict=True):
         keep = sel[_longest_true(var <= variance_factor * baseline + floor)]
@@ -204,15 +234,18 @@ def _pose(series: Series, index: int, x: np.ndarray, t: np.ndarray, euler: np.nd
     cov = np.cov(x.T, ddof=1) if n > 1 else np.zeros((3, 3))
     std = np.sqrt(np.diag(cov))
     cov_mean = cov * correlation_factor(x) / n
-    undithered = bool(series.quantum > 0 and np.any(std < series.quantum / 2))
+    undithered = bool(series.quantum > 0 and np.any(np.ptp(x, axis=0) == 0))  # one step only: mean within q
     if undithered:
         cov_mean = cov_mean + np.eye(3) * series.quantum**2 / 12
+    mean = x.mean(axis=0)
+    if series.quantum > 0:  # x holds midpoints; refine each axis by the interval likelihood
+        mean = np.array([truncated_gaussian_mean(x[:, a], series.quantum) for a in range(3)])
     return StaticPose(
         sensor=series.sensor,
         instance=series.instance,
         index=index,
         euler=euler,
-        mean=x.mean(axis=0),
+        mean=mean,
         cov=cov_mean,
         std=std,
         n=n,

@@ -74,7 +74,7 @@ def kb_covariances(
 def information_inverse(jac: np.ndarray) -> np.ndarray:
     """inv(J.T J) of whitened residuals; infinite variance for parameters in an unobservable direction."""
     n = jac.shape[1]
-    _, s, vt = np.linalg.svd(jac, full_matrices=True)
+    _, s, vt = np.linalg.svd(jac, full_matrices=jac.shape[0] < n)  # thin: U of a long J is huge
     s_full = np.zeros(n)
     s_full[: s.size] = s
     ok = s_full > s_full[0] * 1e-12
@@ -102,7 +102,7 @@ def observability_warnings(jac: np.ndarray, names: tuple[str, ...], what: str) -
         return []
     norms = np.linalg.norm(jac, axis=0)
     norms = np.where(norms == 0, 1.0, norms)
-    _, s, vt = np.linalg.svd(jac / norms, full_matrices=True)
+    _, s, vt = np.linalg.svd(jac / norms, full_matrices=jac.shape[0] < jac.shape[1])
     n_weak = max(1, jac.shape[1] - int(np.sum(s > s[0] / COND_WARN)))
     weak = np.linalg.norm(vt[-n_weak:], axis=0)  # how much of each parameter lies in the weak subspace
     culprits = [n for n, w in zip(names, weak, strict=True) if w > 0.5]
