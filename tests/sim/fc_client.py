@@ -33,7 +33,7 @@ def connect(bench, timeout: float = 20.0):
     return conn
 
 
-def command(conn, cmd: int, *params: float, timeout: float = 5.0, retries: int = 5):
+def command(conn, cmd: int, *params: float, timeout: float = 10.0, retries: int = 10):
     """COMMAND_LONG, retried until its COMMAND_ACK arrives (a lossy link may eat either)."""
     p = list(params) + [0.0] * (7 - len(params))
     for _ in range(retries):

@@ -8,9 +8,10 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 from simbench import run_bench
 
-from mavcal.conventions.frames import r_be
+from mavcal.conventions.frames import euler_from_r_be, r_be
 from mavcal.sim.truth import Truth
 from sim.fc_client import RigDriver, collect, connect, drain, mavlink, set_rate, write_truth
 
@@ -31,6 +32,7 @@ def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
     with run_bench(truth=write_truth(tmp_path, truth), speedup=SPEEDUP) as bench:
         conn = connect(bench)
         assert set_rate(conn, mavlink.MAVLINK_MSG_ID_ATTITUDE, 50) == mavlink.MAV_RESULT_ACCEPTED
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50) == mavlink.MAV_RESULT_ACCEPTED
         rig = RigDriver(bench.serial)
         try:
             level = collect(conn, "ATTITUDE", 5)[-1]
@@ -38,6 +40,7 @@ def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
             time.sleep(3.0 / SPEEDUP)  # the filter's time constant is 1 simulated s
             drain(conn)
             rolled = collect(conn, "ATTITUDE", 5)[-1]
+            quaternion = collect(conn, "ATTITUDE_QUATERNION", 1)[-1]
         finally:
             rig.close()
     for msg, pose in ((level, (0.0, 0.0, 0.0)), (rolled, reached)):
@@ -45,3 +48,7 @@ def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
         assert math.degrees(msg.roll) == pytest.approx(roll, abs=0.5)
         assert math.degrees(msg.pitch) == pytest.approx(pitch, abs=0.5)
     assert math.degrees(rolled.roll - level.roll) == pytest.approx(30.0, abs=3.0)  # errors of a few deg
+    q = Rotation.from_quat([quaternion.q2, quaternion.q3, quaternion.q4, quaternion.q1])  # body -> NED
+    assert np.degrees(euler_from_r_be(q.inv())) == pytest.approx(
+        np.degrees([rolled.roll, rolled.pitch, rolled.yaw]), abs=0.3
+    )

@@ -84,6 +84,9 @@ def test_autopilot_version_and_timesync(clean):
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert version.flight_sw_version >> 8 == (4 << 16) | (6 << 8) | 2
+    command(clean, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
+    system_time = wait_for(clean, "SYSTEM_TIME")
+    assert system_time is not None and system_time.time_boot_ms > 0 and system_time.time_unix_usec > 1.6e15
     clean.mav.timesync_send(0, 123456789)
     reply = wait_for(clean, "TIMESYNC", lambda m: m.ts1 == 123456789)
     assert reply is not None and reply.tc1 > 0
@@ -91,11 +94,13 @@ def test_autopilot_version_and_timesync(clean):
 
 def test_lossy_link_drops_about_the_injected_share(tmp_path):
     truth = Truth.ideal()
-    truth.link = Link(loss=0.1, duplicate=0.05, latency=0.002, jitter=0.001)
+    truth.link = Link(loss=0.1, duplicate=0.05, latency=0.002, jitter=0.001, clock_offset=100.0, clock_drift_ppm=2000)
     with run_bench(truth=write_truth(tmp_path, truth), speedup=SPEEDUP) as bench:
         conn = connect(bench)
         assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 200) == mavlink.MAV_RESULT_ACCEPTED
         times = raw_imu_times(conn, 10.0)
+    assert times[0] > 100e6  # FC time = (simulated time since boot) * (1 + drift) + offset
+    assert np.median(np.diff(np.unique(times))) == pytest.approx(5000 * 1.002, abs=1.5)
     expected = len(np.unique(times)) + missing(times, 200)
     lost = missing(times, 200) / expected
     dups = (len(times) - len(np.unique(times))) / len(times)
