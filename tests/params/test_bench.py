@@ -210,6 +210,12 @@ def test_cli_uploads_a_session_and_restores_its_backup_by_hand(sim, tmp_path, ca
         assert files.diff(saved, vehicle.params.get_many(list(saved))) == []
     assert f"restored {len(values)} parameters" in restored
     assert main(["params", "restore", str(tmp_path / "missing.params"), "--fc", b.fc]) == 2  # InputError, no traceback
+    assert main(["params", "export", str(tmp_path / "all.params"), "--fc", b.fc]) == 0
+    exported = files.read(tmp_path / "all.params")
+    assert (
+        files.diff(saved, exported.values) == []
+        and exported.types["INS_ACC_ID" if flavour == "ardupilot" else "CAL_ACC0_ID"] == 6
+    )
 
 
 def _truth_fit() -> dict[tuple[str, int], Affine3]:
