@@ -28,7 +28,7 @@ class NeutralPlan:
 def neutral_plan(flavour: str, current: Params) -> NeutralPlan:
     """Only the values that differ from the vehicle's current ones (compared as float32)."""
     fw = firmware(flavour)
-    changes = {n: v for n, v in fw.neutral(current).items() if f32(current[n]) != f32(v)}
+    changes = {n: v for n, v in fw.neutral(current).items() if n in current and f32(current[n]) != f32(v)}
     return NeutralPlan(changes, tuple(n for n in changes if fw.needs_reboot(n)))
 
 
