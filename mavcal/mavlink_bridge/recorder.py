@@ -64,6 +64,8 @@ class Recorder:
         self.rates = check_rates(rates)
         self._store = SampleStore(vehicle.autopilot)
         self._tlog = TlogWriter(tlog) if tlog is not None else None
+        #: tlog stamps are wall-clock; one fixed offset keeps them equal to t_host + wall_offset
+        self.wall_offset = time.time() - time.monotonic()
         self._requests: dict[str, tuple[str, str]] = {}
         self._sync: list[tuple[float, float, float]] = []  # (host midpoint, fc, round trip)
         self._pending_sync: set[int] = set()
@@ -76,7 +78,7 @@ class Recorder:
     # -- the receiver thread's side ---------------------------------------------------------
     def _on_message(self, msg, t_host: float) -> None:
         if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf())
+            self._tlog.write(msg.get_msgbuf(), t_host + self.wall_offset)
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self._vehicle.target:
             return
         if msg.get_type() == "TIMESYNC":

@@ -101,21 +101,31 @@ def connect(
         raise
 
 
-def _wait_for_autopilot(link: Link, sysid: int | None, timeout: float):
+def _wait_for_autopilot(link: Link, sysid: int | None, timeout: float, grace: float = 1.5):
+    """The first autopilot heartbeat; one from component 1 (MAV_COMP_ID_AUTOPILOT1) is preferred if it
+    comes within ``grace`` s of another component's."""
     seen: set[str] = set()
     deadline = time.monotonic() + timeout
+    candidate = None
     with link.subscribe("HEARTBEAT") as q:
         while True:
             got = wait_for(q, lambda m: True, deadline)
             if got is None:
+                if candidate is not None:
+                    return candidate
                 others = f"; heard only {', '.join(sorted(seen))}" if seen else ""
                 who = f"sysid {sysid}" if sysid is not None else "an autopilot"
                 raise LinkError(f"no heartbeat from {who} on {link.endpoint.text} within {timeout:g} s{others}")
             hb = got[0]
             src = hb.get_srcSystem()
             if is_autopilot(hb) and (sysid is None or src == sysid):
-                return hb
-            seen.add(f"{src}/{hb.get_srcComponent()} type {hb.type}")
+                if hb.get_srcComponent() == 1:
+                    return hb
+                if candidate is None:
+                    candidate = hb
+                    deadline = min(deadline, time.monotonic() + grace)
+            else:
+                seen.add(f"{src}/{hb.get_srcComponent()} type {hb.type}")
 
 
 class Vehicle:
@@ -176,7 +186,7 @@ class Vehicle:
 
     def _device_ids(self, encoding: str) -> tuple[list[int], list[int]]:
         acc_names, mag_names = DEVICE_ID_PARAMS[self.autopilot]
-        reader = ParamClient(self.link, self.target, lambda: encoding, attempts=2, timeout=0.5)
+        reader = ParamClient(self.link, self.target, lambda: encoding, attempts=3, timeout=0.25)
         found = reader.get_many(acc_names + mag_names, missing_ok=True)  # older firmware lacks some
         self.params.remember(reader)
         return (

@@ -121,6 +121,8 @@ def test_record_10_simulated_seconds_at_200_hz_without_loss(ap, tmp_path):
     again = replay(tlog)
     np.testing.assert_array_equal(again.series("acc").xyz, acc.xyz)
     np.testing.assert_array_equal(again.series("acc").t_fc, acc.t_fc)
+    # replay host times are the live ones on the wall clock (tlog stamps keep 4 us)
+    np.testing.assert_allclose(again.series("acc").t_host - rec.wall_offset, acc.t_host, atol=5e-6, rtol=0)
 
 
 @pytest.mark.parametrize(
@@ -152,11 +154,11 @@ def test_integer_parameter_refuses_a_fraction(ap):
 def test_a_set_never_echoed_fails_after_the_retries(request, flavour, known):
     bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
     with connect(bench.fc) as vehicle:
-        vehicle.params.timeout = 0.5
+        vehicle.params.timeout = 0.3
         start = time.monotonic()
         with pytest.raises(LinkError, match=r"NO_SUCH_PARAM.* 5 PARAM_"):
             vehicle.params.set("NO_SUCH_PARAM", 1.0)
-        assert 2.4 < time.monotonic() - start < 5.0
+        assert 1.45 < time.monotonic() - start < 4.0
         with pytest.raises(LinkError, match=f"set_many stopped at NO_SUCH_PARAM.*already set: {known}"):
             vehicle.params.set_many({known: 0.01, "NO_SUCH_PARAM": 1.0, "NEVER_REACHED": 2.0})
         assert vehicle.params.get(known) == pytest.approx(0.01)
