@@ -2,7 +2,7 @@
 
 Starts `mavcal sim` for each speed-up, asks for RAW_IMU, SCALED_IMU2, HIGHRES_IMU and ATTITUDE at
 200 Hz each, polls the three servos' present positions with a sync read at 100 Hz (host time) while
-the roll servo swings, and reads the sim's CPU time from /proc/PID/stat. Prints, per speed-up: the
+the roll servo swings (the bus at 1 Mbps), and reads the sim's CPU time from /proc/PID/stat. Prints, per speed-up: the
 sim's share of one core, the RAW_IMU samples received and missing in FC time, and how far FC time
 lagged the simulated clock, and the CPU it spent per simulated second (so what a free core would
 need at that speed-up: on a loaded host the sim simply gets less than it needs). Run: python bench/sim_load.py [seconds]
@@ -40,6 +40,9 @@ port = dxl.PortHandler(sys.argv[1])
 port.openPort()
 port.setBaudRate(57600)
 ph = dxl.PacketHandler(2.0)
+ph.write1ByteTxOnly(port, 254, 8, 3)  # Baud Rate(8) = 1 Mbps on every servo: 57600 caps a sync read near 86 Hz
+time.sleep(0.05)
+port.setBaudRate(1000000)
 ph.write1ByteTxRx(port, 3, 64, 1)
 sync = dxl.GroupSyncRead(port, ph, 132, 4)
 for i in (1, 2, 3):
@@ -75,6 +78,12 @@ def measure(speedup: float, seconds: float) -> dict:
             sock.sendto(cmd.pack(mav), sim_addr)
         poller = subprocess.Popen([sys.executable, "-c", POLLER, bench.serial], stdout=subprocess.PIPE, text=True)
         time.sleep(1.0)
+        sock.setblocking(False)
+        try:
+            while sock.recv(65536):  # what queued before the measurement starts
+                pass
+        except BlockingIOError:
+            pass
         sock.settimeout(0.1)
         counts: dict[int, int] = {}
         raw: list[int] = []
