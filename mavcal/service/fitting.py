@@ -23,6 +23,25 @@ from mavcal.samples import RigLog, Series
 
 MIN_STATIC_POSES = 9
 SINGLE_JOINT_TOL = np.deg2rad(0.5)
+#: 1-sigma of the rig's zeros and axes (rad): a horn set by hand is good to a few encoder steps
+RIG_ZERO_SIGMA = np.deg2rad(0.35)
+
+
+def with_rig_zero_uncertainty(fit: SensorFit, sigma: float) -> SensorFit:
+    """Add the rig's zero and axis uncertainty to a fit's covariance.
+
+    The roll joint is the innermost, so an error in its zero is exactly a constant rotation of the
+    plate about body x: no data can tell it from the sensor's mounting. The pitch zero and the rings'
+    axis errors act almost the same way about the other axes, and differently on each pose, so they
+    are not modelled as parameters: they enter as K -> R(theta) K with theta ~ N(0, sigma² I).
+    """
+    jac = np.zeros((12, 3))
+    for k, axis in enumerate(np.eye(3)):
+        skew = np.cross(axis, np.eye(3)).T  # [axis]x: d(R K)/d(theta) at theta = 0 is [axis]x @ K
+        jac[:9, k] = (skew @ fit.K).ravel()
+        jac[9:, k] = skew @ fit.b
+    extra = sigma**2 * jac @ jac.T
+    return replace(fit, cov=fit.cov + extra, extras={**fit.extras, "rig_zero_sigma_deg": float(np.rad2deg(sigma))})
 
 
 @dataclass
@@ -49,6 +68,7 @@ def fit_recording(
     *,
     gravity: float = G0,
     field_intensity: float | None = None,
+    rig_zero_sigma: float = RIG_ZERO_SIGMA,
 ) -> CalibrationFit:
     """Fit every accelerometer, gyroscope and compass present in the recording."""
     raw = {key: to_raw(s, flavour, params) for key, s in data.series.items()}
@@ -64,6 +84,7 @@ def fit_recording(
                 if inst == 0:
                     raise FitQualityError(f"{sensor} {inst} ({series.source}): {exc}") from exc
                 warnings.append(f"{sensor}{inst} ({series.source}) not fitted, left as it is: {exc}")
+    fits = {key: with_rig_zero_uncertainty(f, rig_zero_sigma) for key, f in fits.items()}
     for fit in fits.values():
         warnings += [f"{fit.sensor}{fit.instance}: {w}" for w in fit.warnings]
     return CalibrationFit(fits, tuple(warnings))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavcal.conventions.frames import body_rates
 from mavcal.errors import InputError
 from mavcal.samples import RigLog, Series
 from mavcal.service.bundle import load_rig_log
@@ -44,6 +45,8 @@ def load_phase(bundle: Path, name: str) -> Phase:
     if ("acc", 0) not in series:
         raise InputError(f"{tlog}: no primary accelerometer data")
     rig = rig_on_fc_clock(load_rig_log(rig_path), series[("acc", 0)])
+    if ("gyro", 0) in series:
+        rig = refine_by_rates(rig, series[("gyro", 0)])
     t_fc, _, euler = rep.attitude()
     return Phase(name, series, (t_fc, t_fc, euler), _identity, rig, rep.lost())
 
@@ -80,3 +83,24 @@ def rig_on_fc_clock(rig: RigLog, series: Series, bins: int = 24) -> RigLog:
     drift, offset = np.polyfit(tops[:, 0], tops[:, 1], 1)
     offset += np.max(tops[:, 1] - (offset + drift * tops[:, 0]))
     return replace(rig, t_host=offset + (1 + drift) * rig.t_servo, t_fc=offset + (1 + drift) * rig.t_servo)
+
+
+def refine_by_rates(rig: RigLog, gyro: Series, search: float = 0.6, step: float = 0.005) -> RigLog:
+    """Refine the rig's FC times by matching motion: the shift that best lines up the rig's rate (from
+    the servos' present velocity) with the gyro's, searched within ±``search`` FC seconds.
+
+    The arrival envelope of :func:`rig_on_fc_clock` carries the servo bus's own reply latency (tens of
+    ms of wire time at 57600 baud, more on a sped-up bench); the motion itself does not.
+    """
+    rig_rate = np.linalg.norm(body_rates(rig.joints, rig.joint_rates), axis=1)
+    still = rig_rate < np.deg2rad(0.5)
+    t, w = np.asarray(gyro.t_fc, float), np.asarray(gyro.xyz, float)
+    at_rig = np.column_stack([np.interp(rig.t_host[still], t, w[:, a]) for a in range(3)])
+    if len(at_rig) < 3:
+        return rig
+    gyro_rate = np.linalg.norm(w - np.median(at_rig, axis=0), axis=1)
+    inside = (t > rig.t_host[0] + search) & (t < rig.t_host[-1] - search)
+    shifts = np.arange(-search, search + step / 2, step)
+    cost = [np.mean((np.interp(t[inside], rig.t_host + d, rig_rate) - gyro_rate[inside]) ** 2) for d in shifts]
+    d = float(shifts[int(np.argmin(cost))])
+    return replace(rig, t_host=rig.t_host + d, t_fc=rig.t_host + d)
