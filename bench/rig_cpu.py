@@ -1,5 +1,8 @@
 """CPU share of the rig driver polling the servos at 50 Hz, against the bench's rig emulator.
 
+Also: the verify plan's time on the servo clock against ``rig_time`` (at speed-up 10 each segment
+costs about one poll period of simulated time more than the profiles need).
+
     python bench/rig_cpu.py [SECONDS]
 
 Prints, for our blocking port and for the SDK's own non-blocking busy-wait, the achieved poll rate,
@@ -66,7 +69,12 @@ def plan_run(port: str) -> str:
         c0, w0 = cpu(), time.monotonic()
         log = rig.run(plans.verify_plan(20))
         wall, used = time.monotonic() - w0, cpu() - c0
-    return f"{len(log)} samples in {wall:.1f} s = {len(log) / wall:.1f} Hz, CPU {used / wall * 100:.1f} % of a core"
+    servo_s = log.t_servo[-1] - log.t_servo[0]
+    planned = plans.rig_time(plans.verify_plan(20), RigConfig(), 100.0)
+    return (
+        f"{len(log)} samples in {wall:.1f} s = {len(log) / wall:.1f} Hz, CPU {used / wall * 100:.1f} % of a core; "
+        f"{servo_s:.1f} s on the servo clock for a rig_time of {planned:.1f} s"
+    )
 
 
 def main() -> None:
