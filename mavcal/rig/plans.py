@@ -337,5 +337,6 @@ def describe(seg: Segment) -> str:
         lock = "  (gimbal lock: roll and yaw turn about one axis)" if near_gimbal_lock(np.array(seg.euler)) else ""
         return f"static  roll {r:7.2f}  pitch {p:7.2f}  yaw {y:7.2f} deg  hold {seg.samples} samples{lock}"
     if isinstance(seg, Rotation):
-        return f"rotate  {seg.axis:5s} by {seg.angle_deg:+8.2f} deg at {seg.rate_dps:g} deg/s"
+        real = servo_velocity(seg.rate_dps)  # Profile Velocity comes in 1.374 deg/s steps
+        return f"rotate  {seg.axis:5s} by {seg.angle_deg:+8.2f} deg at {seg.rate_dps:g} deg/s (servo runs {real:.2f})"
     return f"sweep   {len(seg.poses)} poses at {seg.rate_dps:g} deg/s"
