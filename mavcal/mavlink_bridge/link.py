@@ -21,6 +21,7 @@ from mavcal.mavlink_bridge.connection import Endpoint
 
 log = logging.getLogger(__name__)
 
+GCS_HEARTBEAT_S = 1.0
 Listener = Callable[[object, float], None]  #: called as listener(msg, t_host) on the receiver thread
 
 
@@ -44,6 +45,7 @@ class Link:
         self._listeners: tuple[Listener, ...] = ()
         self._ticks: tuple[Callable[[float], None], ...] = ()
         self.messages = 0
+        self._next_heartbeat = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"mavlink-rx {endpoint.text}", daemon=True)
         self._thread.start()
@@ -105,6 +107,8 @@ class Link:
                 time.sleep(0.1)
                 continue
             now = time.monotonic()
+            if now >= self._next_heartbeat:
+                self._heartbeat(now)
             for tick in self._ticks:
                 try:
                     tick(now)
@@ -127,6 +131,15 @@ class Link:
                 with self._subs_lock:
                     for q in list(subs):
                         q.put((msg, now))
+
+    def _heartbeat(self, now: float) -> None:
+        """A ground station's 1 Hz heartbeat: a vehicle listening on udpin learns our address from it."""
+        self._next_heartbeat = now + GCS_HEARTBEAT_S
+        mav = mavutil.mavlink
+        try:
+            self.send(self.conn.mav.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        except LinkError as exc:  # nobody there yet (udpout before the peer is up): try again later
+            log.debug("%s", exc)
 
     def close(self) -> None:
         self._stop.set()

@@ -106,6 +106,10 @@ class Recorder:
         link.send(link.mav.timesync_encode(0, ts1))
 
     # -- stream requests -------------------------------------------------------------------
+    def after_reboot(self) -> None:
+        self._store.restart_sequence()
+        self.request_streams()
+
     def request_streams(self) -> None:
         """Ask for every stream (again after a reboot); answers go into rate_report()."""
         for name, hz in self.rates.items():

@@ -86,12 +86,15 @@ class SampleStore:
         self._attitude: dict[str, _Table] = {}
         self._seq: dict[tuple[int, int], int] = {}
         self.link_lost = 0  #: packets missing from the vehicle's sequence numbers
+        self.duplicates = 0  #: packets received twice in a row (dropped)
         self.received: dict[str, int] = {}
 
     def add(self, msg, t_host: float) -> None:
+        if not self._count_sequence(msg):
+            self.duplicates += 1
+            return
         mtype = msg.get_type()
         self.received[mtype] = self.received.get(mtype, 0) + 1
-        self._count_sequence(msg)
         decoded = decode_imu(msg)
         if decoded is not None:
             instance, t_fc, values, valid = decoded
@@ -117,13 +120,21 @@ class SampleStore:
         with self._lock:
             self._attitude.setdefault(mtype, _Table(5)).append(row)
 
-    def _count_sequence(self, msg) -> None:
+    def _count_sequence(self, msg) -> bool:
+        """Count the packets missing before this one; False for a duplicate of the previous packet."""
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         seq = msg.get_seq()
         last = self._seq.get(src)
+        if last == seq:
+            return False
         if last is not None:
             self.link_lost += (seq - last - 1) % 256
         self._seq[src] = seq
+        return True
+
+    def restart_sequence(self) -> None:
+        """After a reboot the vehicle numbers its packets afresh: that is no loss."""
+        self._seq.clear()
 
     # -- queries -------------------------------------------------------------------------
     def sources(self, sensor: str, instance: int) -> list[str]:

@@ -252,7 +252,7 @@ class Vehicle:
             state = "did not come back" if went_quiet else "never showed that it rebooted"
             raise LinkError(f"{link.endpoint.text}: the autopilot {state} within {timeout:g} s of the reboot command")
         for recorder in list(self._recorders):
-            recorder.request_streams()
+            recorder.after_reboot()
 
     def _boot_time(self, wait: float) -> float | None:
         """The FC's time since boot (s) from a requested SYSTEM_TIME, or None if none came."""

@@ -15,7 +15,7 @@ from mavcal.mavlink_bridge import connect, replay
 from mavcal.mavlink_bridge._mav import mavutil
 from mavcal.mavlink_bridge._mavsdk import MavsdkParamClient
 from tests.bridge.conftest import IDS, SPEEDUP
-from tests.simbench import free_udp_port
+from tests.simbench import free_udp_port, run_bench
 
 
 def _wait(predicate, host_timeout: float) -> bool:
@@ -216,3 +216,12 @@ def test_command_long_returns_the_autopilots_result(ap):
         assert vehicle.command_long(31000, 1, 2, 3) == 3  # an unknown command: UNSUPPORTED
         with pytest.raises(InputError, match="at most 7"):
             vehicle.command_long(241, *range(8))
+
+
+def test_udpout_to_a_listening_vehicle(tmp_path):
+    """The vehicle listens (udpin) and learns our address from our ground-station heartbeat."""
+    port = free_udp_port()
+    with run_bench(speedup=SPEEDUP, extra=["--mavlink", f"udpin:127.0.0.1:{port}"], workdir=tmp_path) as bench:
+        assert bench.mavlink == f"udpin:127.0.0.1:{port}"
+        with connect(f"udpout:127.0.0.1:{port}", timeout=10) as vehicle:
+            assert vehicle.params.get("INS_ACC_ID") > 0

@@ -28,7 +28,7 @@ def lossy(own_bench):
     return own_bench("ardupilot", link=link)
 
 
-def test_loss_is_reported_and_recording_keeps_going_and_clock_is_recovered(lossy):
+def test_loss_and_duplicates_are_handled_recording_keeps_going_and_clock_is_recovered(lossy):
     with connect(lossy.fc) as vehicle:
         rec = vehicle.record({"HIGHRES_IMU": 200, "ATTITUDE": 50})
         assert _wait(lambda: rec.count("acc") >= 1200, 6.0 / SPEEDUP + 15)
@@ -36,6 +36,7 @@ def test_loss_is_reported_and_recording_keeps_going_and_clock_is_recovered(lossy
         received = rec.count("acc") + len(rec.attitude()[0])
         assert 0.02 < lost["link"] / (received + lost["link"]) < 0.09, lost
         assert lost["HIGHRES_IMU"] > 0
+        assert np.all(np.diff(rec.series("acc").t_fc) > 0)  # duplicated packets were dropped
         report = {s.message: s for s in rec.rate_report()}
         assert report["HIGHRES_IMU"].result == "accepted"  # asked again when a request or its ACK was lost
         assert report["HIGHRES_IMU"].achieved_hz == pytest.approx(0.95 * 200, rel=0.04)
