@@ -31,6 +31,10 @@ AXES = ("roll", "pitch", "yaw")
 SIGMA_FLOOR = {"acc": 0.005, "gyro": 2e-4, "mag": 1e-3}
 #: Angular-acceleration process noise of the rate state, rad/s^2/sqrt(Hz).
 RATE_WALK = 20.0
+#: Attitude process noise as a rate error, rad/s: ArduPilot EKF3's EK3_GYRO_P_NSE default. It stands for
+#: the gyro's model errors, so that accelerometer and compass keep correcting the attitude instead of
+#: the filter integrating an uncalibrated gyro's scale error without bound.
+GYRO_PROCESS_NOISE = 0.015
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -106,7 +110,7 @@ def run_ekf(
     ekf.dt = dt
     ekf.x = np.concatenate([q0, gyro[0]])[:, None]
     ekf.P = np.diag([1e-2] * 4 + [1e-2] * 3)
-    ekf.Q = np.diag([1e-12] * 4 + [RATE_WALK**2 * dt] * 3)
+    ekf.Q = np.diag([(GYRO_PROCESS_NOISE * dt / 2) ** 2] * 4 + [RATE_WALK**2 * dt] * 3)
     ekf.R = np.diag(np.concatenate([sigma["acc"] ** 2, sigma["mag"] ** 2, sigma["gyro"] ** 2]))
 
     h_jac = np.zeros((9, 7))
