@@ -112,9 +112,16 @@ def _mav():
     return mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 
 
+def _pack(mav, msg) -> bytes:
+    """The packet as a sender puts it on the wire (each with the next sequence number)."""
+    packet = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return packet
+
+
 def _wire(mav, msg):
     """The message as the receiver sees it: packed, then parsed."""
-    return mav.decode(bytearray(msg.pack(mav)))
+    return mav.decode(bytearray(_pack(mav, msg)))
 
 
 def test_int16_imu_messages_decode_to_si_with_their_quantum():
@@ -150,6 +157,16 @@ def test_highres_is_preferred_and_its_microgauss_bug_undone():
     assert px4.series("acc").source == "SCALED_IMU"  # PX4's HIGHRES_IMU has the EKF biases taken out
 
 
+def test_a_duplicated_packet_is_dropped_and_a_gap_counted():
+    mav = _mav()
+    store = SampleStore()
+    packets = [_pack(mav, mav.raw_imu_encode(k * 5000, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0, 0)) for k in range(6)]
+    for packet in packets[:3] + packets[2:3] + packets[4:]:  # #2 twice, #3 lost
+        store.add(mav.decode(bytearray(packet)), 0.0)
+    assert store.count("acc") == 5 and store.duplicates == 1 and store.link_lost == 1
+    assert store.missing_samples() == {"RAW_IMU": 1}
+
+
 def test_unknown_sensor_and_missing_stream_are_input_errors():
     store = SampleStore()
     with pytest.raises(InputError, match="unknown sensor"):
@@ -167,7 +184,7 @@ def test_tlog_written_here_is_read_back_by_mavutil(tmp_path):
         msg = mav.raw_imu_encode(k * 5000, k, -k, -1000, 0, 0, 0, 0, 0, 0, 0, 0)
         if k == 0:
             msg = mav.heartbeat_encode(2, 3, 0, 0, 0)
-        writer.write(msg.pack(mav), 1_700_000_000.0 + k * 0.005)
+        writer.write(_pack(mav, msg), 1_700_000_000.0 + k * 0.005)
         sent.append(msg)
     writer.close()
     log = mavutil.mavlink_connection(str(path))
