@@ -32,6 +32,7 @@ from mavcal.sim.attitude import Mahony  # noqa: E402
 from mavcal.sim.firmware import Firmware  # noqa: E402
 from mavcal.sim.gyro_cal import BootGyroCal  # noqa: E402
 from mavcal.sim.link import UdpLink  # noqa: E402
+from mavcal.sim.rig_emulator import RigEmulator  # noqa: E402
 from mavcal.sim.sensors import CompassModel, ImuModel, LowPass, PlateSampler  # noqa: E402
 from mavcal.sim.truth import Truth  # noqa: E402
 
@@ -64,12 +65,13 @@ class Stream:
 
 
 class Autopilot:
-    def __init__(self, truth: Truth, firmware: Firmware, rig, link: UdpLink, rng) -> None:
+    def __init__(
+        self, truth: Truth, firmware: Firmware, rig: RigEmulator, link: UdpLink, rng: np.random.Generator
+    ) -> None:
         self.truth = truth
         self.fw = firmware
         self.plate = PlateSampler(rig)
         self.link = link
-        self.rng = rng
         self.dt = 1.0 / truth.fc.loop_hz
         self.imus = [ImuModel(imu, truth.earth.gravity, truth.fc.loop_hz, rng) for imu in truth.imu]
         self.compasses = [CompassModel(c, truth.earth.field_ned, rng) for c in truth.compass]
@@ -143,7 +145,8 @@ class Autopilot:
         r_be, omega, ring = self.plate(ts)
         raws = [m.sample(r_be, omega) for m in self.imus]
         if self.gyro_cal is not None:
-            self.gyro_cal.feed([g for _, g in raws], [a for a, _ in raws])
+            on = ts >= self.t_boot  # a batch can straddle the power-on of a reboot
+            self.gyro_cal.feed([g[on] for _, g in raws], [a[on] for a, _ in raws])
         calibrating = self.gyro_cal is not None
         acc = [self.lpf_acc[i](self.fw.correct_accel(i, a)) for i, (a, _) in enumerate(raws)]
         gyr = [self.lpf_gyr[i](self.fw.correct_gyro(i, g, calibrating=calibrating)) for i, (_, g) in enumerate(raws)]

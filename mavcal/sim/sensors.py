@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mavcal.sim.plate import joint_axis
+from mavcal.sim.rig_emulator import RigEmulator
 from mavcal.sim.truth import Compass, Imu
 from mavcal.sim.xl330 import STEPS_PER_REV
 
@@ -32,7 +33,7 @@ class PlateSampler:
     mavcal.sim.plate vectorised over the batch. tests/sim/test_sensors.py holds it to Plate.state().
     """
 
-    def __init__(self, rig) -> None:
+    def __init__(self, rig: RigEmulator) -> None:
         self.joints = rig.truth.joints  # (roll, pitch, yaw), as rig.servos
         self.servos = rig.servos
         self.plate = rig.plate

@@ -35,6 +35,8 @@ def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
         assert set_rate(conn, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50) == mavlink.MAV_RESULT_ACCEPTED
         rig = RigDriver(bench.serial)
         try:
+            time.sleep(3.0 / SPEEDUP)  # from the first (noisy) sample the filter needs a few seconds
+            drain(conn)
             level = collect(conn, "ATTITUDE", 5)[-1]
             reached = rig.move(30.0, 0.0, 0.0)
             time.sleep(3.0 / SPEEDUP)  # the filter's time constant is 1 simulated s
