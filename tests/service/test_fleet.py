@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import signal
 import subprocess
 import sys
+import threading
 from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
 
+from mavcal.errors import UserAbort
 from mavcal.service.fleet import BatchRunner
 from mavcal.service.manifest import load_manifest
 from mavcal.service.simproc import free_udp_port
@@ -227,3 +230,43 @@ class _Tags(HTMLParser):
     def handle_endtag(self, tag):
         assert self.open and self.open[-1] == tag, (tag, self.open)
         self.open.pop()
+
+
+def test_detection_tells_the_board_just_calibrated_from_the_next(tmp_path):
+    """On a real bench link: the board already handled is not taken for the next one; its own uid is."""
+    from mavcal.errors import LinkError
+    from mavcal.mavlink_bridge import connect
+    from mavcal.service.fleet import wait_for_fc
+    from mavcal.service.simproc import run_bench
+
+    from .benchfleet import SPEEDUP
+
+    truth_path, truth = write_truth(tmp_path, 51)
+    uid, stop = truth_uid(truth), threading.Event()
+    with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
+        args = {"timeout": 30.0, "stop": stop, "connect": connect}
+        assert wait_for_fc(bench.fc, handled=set(), expected=None, **args) == uid
+        assert wait_for_fc(bench.fc, handled={uid}, expected=uid, **args) == uid
+        with pytest.raises(LinkError, match=f"only uid {uid} answered"):
+            wait_for_fc(bench.fc, handled={uid}, expected=None, **{**args, "timeout": 4.0})
+        stop.set()
+        with pytest.raises(UserAbort):
+            wait_for_fc(bench.fc, handled={uid}, expected=None, **args)
+
+
+def test_the_operator_prompt_waits_for_enter_and_gives_way_to_a_stop(monkeypatch):
+    from mavcal.service.fleet_cli import _wait_for_enter
+
+    read, write = os.pipe()
+    with os.fdopen(read) as stdin, os.fdopen(write, "w") as keyboard:
+        monkeypatch.setattr(sys, "stdin", stdin)
+        stop = threading.Event()
+        threading.Timer(0.2, lambda: (keyboard.write("\n"), keyboard.flush())).start()
+        _wait_for_enter(stop)  # returns once Enter arrives
+        threading.Timer(0.2, stop.set).start()
+        with pytest.raises(UserAbort, match="stopped"):
+            _wait_for_enter(stop)
+        keyboard.close()
+        stop.clear()
+        with pytest.raises(UserAbort, match="stdin closed"):
+            _wait_for_enter(stop)
