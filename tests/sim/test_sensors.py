@@ -81,3 +81,31 @@ def test_body_rate_integrates_to_the_move_even_when_sampled_after_the_goal_was_w
         assert moved == pytest.approx(341 * 360 / 4096, abs=0.01)
     finally:
         rig.stop()
+
+
+def test_imu_noise_and_bias_walk_have_their_stated_sizes():
+    from mavcal.sim.sensors import ImuModel
+    from mavcal.sim.truth import Imu
+
+    imu = Imu(accel_noise_density=0.004, gyro_noise_density=1e-4, gyro_bias_walk=1e-3)
+    model = ImuModel(imu, 9.80665, 400.0, np.random.default_rng(1))
+    n = 40000  # 100 s
+    still = np.repeat(np.eye(3)[None], n, axis=0)
+    accel, gyro = model.sample(still, np.zeros((n, 3)))
+    assert np.std(accel, axis=0) == pytest.approx(0.004 * math.sqrt(200), rel=0.03)  # density * sqrt(rate/2)
+    assert np.mean(accel, axis=0) == pytest.approx([0, 0, -9.80665], abs=0.003)
+    # a random walk of 1e-3 rad/s/sqrt(s) ends 100 s later about 0.01 rad/s away (per axis, 1 sigma)
+    assert 0.001 < np.abs(model.gyro_bias).max() < 0.05
+
+
+def test_ring_disturbance_is_fixed_to_the_roll_ring():
+    from mavcal.sim.sensors import CompassModel
+    from mavcal.sim.truth import Compass
+
+    d = np.array([0.0, 0.05, 0.0])
+    model = CompassModel(Compass(ring_disturbance=d.tolist()), np.zeros(3), np.random.default_rng(0))
+    plate = r_be(np.radians([[0.0, 0.0, 0.0], [90.0, 0.0, 0.0]]))
+    ring = np.repeat(np.eye(3)[None], 2, axis=0)  # the roll joint turned the plate, not the ring
+    m = model.sample(plate, ring)
+    assert m[0] == pytest.approx(d)  # plate aligned with its ring
+    assert m[1] == pytest.approx(plate[1] @ d)  # rolled 90 deg: the ring's field turns in the body
