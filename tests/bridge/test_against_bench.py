@@ -74,6 +74,13 @@ def test_no_heartbeat_is_a_quick_link_error():
     assert time.monotonic() - start < 2.0
 
 
+def test_a_device_or_server_that_is_not_there_is_a_link_error():
+    with pytest.raises(LinkError, match="cannot open /dev/ttyNOPE,57600"):
+        connect("/dev/ttyNOPE,57600", timeout=1)
+    with pytest.raises(LinkError, match="cannot open tcp:127.0.0.1:1"):
+        connect("tcp:127.0.0.1:1", timeout=1)
+
+
 def test_bad_connection_string_and_backend_are_input_errors():
     with pytest.raises(InputError, match="not understood"):
         connect("carrier-pigeon")

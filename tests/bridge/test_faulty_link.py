@@ -41,7 +41,9 @@ def test_loss_and_duplicates_are_handled_recording_keeps_going_and_clock_is_reco
         assert report["HIGHRES_IMU"].result == "accepted"  # asked again when a request or its ACK was lost
         assert report["HIGHRES_IMU"].achieved_hz == pytest.approx(0.95 * 200, rel=0.04)
         before = rec.count("acc")
-        assert _wait(lambda: rec.count("acc") >= before + 200, 15.0)  # it keeps going
+        every = vehicle.params.fetch_all()  # lost PARAM_VALUEs are asked for again by index
+        assert len(every) == vehicle.params.count > 50
+        assert _wait(lambda: rec.count("acc") >= before + 200, 15.0)  # it kept going meanwhile
 
         clock = rec.clock
         assert clock.source.startswith("timesync")
