@@ -10,6 +10,7 @@ manifest again resumes where it stopped and never redoes a finished vehicle.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 import traceback
@@ -106,6 +107,30 @@ def wait_for_fc(
     raise LinkError(f"no heartbeat from {want} on {connection} within {timeout:.0f} s{last}")
 
 
+def restore_interrupted(bundle: Path, connection: str, uid: int, connect: Callable[..., Any]) -> bool:
+    """Put back the parameter backup of a session that was killed mid-way (it may have left the FC
+    neutralised or half uploaded), so that the new session backs up the vehicle's own values.
+
+    Only when that session got as far as its backup, and only onto the same board (its manifest's uid).
+    Returns whether anything was restored.
+    """
+    from mavcal.params.upload import restore
+
+    backups = sorted((bundle / "params").glob("backup-*.params"))
+    try:
+        identity = json.loads((bundle / "manifest.json").read_text())["identity"]
+    except (OSError, ValueError, KeyError):
+        return False
+    if not backups or int(identity.get("uid") or 0) != uid:
+        return False
+    vehicle = connect(connection, timeout=10.0)
+    try:
+        restore(vehicle, backups[-1])
+    finally:
+        vehicle.close()
+    return True
+
+
 class BatchRunner:
     """Runs one manifest's batch against one store. ``calibrate`` and ``connect`` default to the real ones."""
 
@@ -134,6 +159,7 @@ class BatchRunner:
         self._queue: list[VehicleSpec] = []
         self._outcomes: dict[str, VehicleOutcome] = {}
         self._handled: set[int] = set()
+        self._interrupted: dict[str, Path] = {}  #: vehicle -> bundle of a session the batch was killed in
 
     # -- public ------------------------------------------------------------------------------------
 
@@ -173,6 +199,8 @@ class BatchRunner:
             session = sessions.get(entry["session_id"]) if entry and entry["session_id"] else None
             if status == RUNNING and session is not None:
                 self.store.abandon_session(session["id"], "interrupted: the batch stopped during this session")
+                if session["bundle"]:
+                    self._interrupted[vehicle.name] = Path(session["bundle"])
             finished = status == DONE or (status == FAILED and not self.retry_failed)
             if finished:
                 self._outcomes[vehicle.name] = _outcome(vehicle.name, entry["rig"], status, session, resumed=True)
@@ -232,6 +260,10 @@ class BatchRunner:
                     stop=self.stop,
                     connect=self._connect or _real_connect(),
                 )
+            interrupted = self._interrupted.get(vehicle.name)
+            if interrupted is not None and detected is not None:
+                self._emit(rig, vehicle, {"phase": "restoring the interrupted session's backup"})
+                restore_interrupted(interrupted, connection, detected, self._connect or _real_connect())
         except UserAbort:
             self.store.set_entry(self.batch, vehicle.name, PENDING)
             raise
@@ -243,18 +275,23 @@ class BatchRunner:
             self.store.set_entry(self.batch, vehicle.name, FAILED, session_id=session_id)
             return VehicleOutcome(vehicle.name, rig.name, FAILED, session_id, None, exc.exit_code, str(exc))
 
+        out = batch.out / self.batch / f"{vehicle.name}-{datetime.now():%Y%m%d-%H%M%S-%f}"
         session_id = self.store.open_session(
-            vehicle=vehicle.name, rig=rig.name, batch=self.batch, plan=batch.plan, upload=batch.upload
+            vehicle=vehicle.name,
+            rig=rig.name,
+            batch=self.batch,
+            plan=batch.plan,
+            upload=batch.upload,
+            bundle=str(out),
         )
         self.store.set_entry(self.batch, vehicle.name, RUNNING, session_id=session_id)
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         options = session_options(
             rig,
             fc=connection,
             plan=batch.plan,
             autopilot=vehicle.autopilot,
             upload=batch.upload,
-            out=batch.out / self.batch / f"{vehicle.name}-{stamp}-s{session_id}",
+            out=out,
             expected_uid=vehicle.uid,
             thresholds=batch.thresholds,
         )

@@ -188,10 +188,13 @@ class Store:
         batch: str | None = None,
         plan: str | None = None,
         upload: bool = True,
+        bundle: str | None = None,
     ) -> int:
-        """Record that a calibration started; returns the session id."""
+        """Record that a calibration started (``bundle``: its folder, if known yet); returns the session id."""
         with self._session.begin() as db:
-            row = CalSession(vehicle=vehicle, rig=rig, batch=batch, plan=plan, upload=upload, started_at=now())
+            row = CalSession(
+                vehicle=vehicle, rig=rig, batch=batch, plan=plan, upload=upload, bundle=bundle, started_at=now()
+            )
             db.add(row)
             db.flush()
             return row.id
@@ -208,7 +211,7 @@ class Store:
             row.ok = bool(data.get("ok"))
             row.exit_code = data.get("exit_code")
             row.error = data.get("error")
-            row.bundle = None if data.get("bundle") is None else str(data["bundle"])
+            row.bundle = row.bundle if data.get("bundle") is None else str(data["bundle"])
             row.identity = identity
             calibration = data.get("calibration") or {}
             row.calibration_meta = jsonable({k: v for k, v in calibration.items() if k != "sensors"})

@@ -74,8 +74,8 @@ def test_two_rigs_run_side_by_side(tmp_path):
 
 @pytest.mark.timeout(1800)
 def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
-    """Five boards on one rig through `fleet run`; the batch is SIGKILLed during the third, run again, and
-    it finishes the last three without redoing the first two."""
+    """Five boards on one rig through `fleet run`; the batch is SIGKILLed in the third's plan, run again,
+    and it puts that board's backup back, then finishes the last three without redoing the first two."""
     port, link = free_udp_port(), tmp_path / "rig-a.pty"
     seeds = {f"quad-{i}": 40 + i for i in range(1, 6)}
     truths = {v: write_truth(tmp_path, s) for v, s in seeds.items()}
@@ -94,8 +94,8 @@ def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
             lines.append(line.rstrip())
             if line.startswith("mount "):
                 swapper.mount("rig-a", line.split()[1])
-            elif kill_during and line.startswith(f"[rig-a] {kill_during}: ") and "waiting" not in line:
-                proc.send_signal(signal.SIGKILL)
+            elif kill_during and line.startswith(f"[rig-a] {kill_during}: calibration"):
+                proc.send_signal(signal.SIGKILL)  # mid-plan: backed up, possibly neutralised
         return proc.wait(timeout=30), lines
 
     try:
@@ -113,6 +113,7 @@ def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
         mounts = [line.split()[1] for line in lines if line.startswith("mount ")]
         assert mounts == ["quad-3", "quad-4", "quad-5"]  # the finished two were not redone
         assert "finished earlier" in "\n".join(lines)
+        assert "[rig-a] quad-3: restoring the interrupted session's backup" in lines
     finally:
         swapper.close()
     entries = store.batch_entries("line")
@@ -270,3 +271,40 @@ def test_the_operator_prompt_waits_for_enter_and_gives_way_to_a_stop(monkeypatch
         stop.clear()
         with pytest.raises(UserAbort, match="stdin closed"):
             _wait_for_enter(stop)
+
+
+def test_resume_puts_back_the_backup_of_a_killed_session_on_the_same_board_only(tmp_path):
+    """A session killed mid-plan may leave its board neutralised: the resumed batch restores that session's
+    backup first, but never onto another board."""
+    from mavcal.mavlink_bridge import connect
+    from mavcal.params.upload import write_backup
+    from mavcal.service.fleet import restore_interrupted
+    from mavcal.service.simproc import run_bench
+
+    from .benchfleet import SPEEDUP
+
+    truth_path, truth = write_truth(tmp_path, 52)
+    uid, bundle = truth_uid(truth), tmp_path / "killed-session"
+    with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
+        vehicle = connect(bench.fc, timeout=20)
+        try:
+            ident = vehicle.identity
+            backup = vehicle.params.fetch_all()
+            write_backup(bundle / "params", backup, dict(vehicle.params.types), ident.sysid, ident.compid)
+            (bundle / "manifest.json").write_text(json.dumps({"identity": ident.to_dict()}))
+            vehicle.params.set("INS_ACCOFFS_X", backup["INS_ACCOFFS_X"] + 0.5)  # what the killed run left
+        finally:
+            vehicle.close()
+        assert not restore_interrupted(bundle, bench.fc, uid + 1, connect)  # another board: untouched
+        assert not restore_interrupted(tmp_path / "never-backed-up", bench.fc, uid, connect)
+        vehicle = connect(bench.fc, timeout=20)
+        try:
+            assert vehicle.params.get("INS_ACCOFFS_X") == pytest.approx(backup["INS_ACCOFFS_X"] + 0.5)
+        finally:
+            vehicle.close()
+        assert restore_interrupted(bundle, bench.fc, uid, connect)
+        vehicle = connect(bench.fc, timeout=20)
+        try:
+            assert vehicle.params.get("INS_ACCOFFS_X") == pytest.approx(backup["INS_ACCOFFS_X"], abs=1e-6)
+        finally:
+            vehicle.close()
