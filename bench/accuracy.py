@@ -109,7 +109,8 @@ def fit_methods(acc, gyro_static, motions, mag):
 def crb_z(fit, truth: Affine3) -> np.ndarray:
     k = np.linalg.inv(truth.A)
     err = np.concatenate([fit.K.ravel(), fit.b]) - np.concatenate([k.ravel(), -k @ truth.c])
-    return np.abs(err) / np.sqrt(np.diag(fit.crb))
+    with np.errstate(divide="ignore", invalid="ignore"):  # a bias-only fit has no bound on K
+        return np.abs(err) / np.sqrt(np.diag(fit.crb))
 
 
 def attitude(truths, fits, rng, encoder, maneuvers):
@@ -165,10 +166,12 @@ def main() -> None:
                     for label, v in attitude(truths, fits, rng, encoder, maneuvers).items():
                         att.setdefault(label, []).append(v)
             print(
-                f"\n=== plan {plan_name}, {rig_name}: {args.truths} truths ({len(data[0])} poses, {len(data[2])} rotations)"
+                f"\n=== plan {plan_name}, {rig_name}: {args.truths} truths "
+                f"({len(data[0])} poses, {len(data[2])} rotations)"
             )
             print(
-                f"{'sensor method':34s} {'|err|/CRB rms':>14s} {'max':>8s} {'max|KM-I| med':>14s} {'max|Ko+b| med':>14s}"
+                f"{'sensor method':34s} {'|err|/CRB rms':>14s} {'max':>8s} "
+                f"{'max|KM-I| med':>14s} {'max|Ko+b| med':>14s}"
             )
             for key in sorted(z):
                 zz = np.array(z[key])

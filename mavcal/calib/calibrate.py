@@ -107,11 +107,11 @@ def fit_all(
         if sensor != "gyro":
             continue
         accel = fits.get(("acc", inst)) or fits.get(("acc", 0))
-        motions = prepared.motions.get(inst, [])
-        if motions:
-            attempt((sensor, inst), fit_gyro, poses, motions, accel=accel)
-        else:
-            warnings.append(f"gyro {inst}: no rotations recorded, bias only")
+        motions = [m for m in prepared.motions.get(inst, []) if m.single_joint]
+        try:
+            fits[(sensor, inst)] = fit_gyro(poses, motions, accel=accel)
+        except FitQualityError as exc:
+            warnings.append(f"gyro {inst}: bias only ({exc})")
             attempt((sensor, inst), fit_gyro_bias, poses)
     for inst, sweep in prepared.sweeps.items():
         poses = prepared.statics.get(("mag", inst), [])

@@ -22,6 +22,9 @@ from mavcal.samples import RigLog, Series
 
 ClockMap = Callable[[np.ndarray], np.ndarray]
 
+#: A joint that ends within this of where it started (a few encoder steps of settling) did not move.
+SINGLE_JOINT_TOL = np.deg2rad(0.5)
+
 
 @dataclass(frozen=True)
 class StaticPose:
@@ -61,8 +64,8 @@ class Motion:
 
     @property
     def single_joint(self) -> bool:
-        """One joint moved: the body axis was fixed and ``rotation`` is exact."""
-        return int(np.sum(np.abs(self.joint_delta) > 1e-3)) == 1
+        """One joint moved (the others within SINGLE_JOINT_TOL): its body axis was fixed, ``rotation`` exact."""
+        return int(np.sum(np.abs(self.joint_delta) > SINGLE_JOINT_TOL)) == 1
 
     @property
     def mean_rate(self) -> np.ndarray:

@@ -135,3 +135,18 @@ def test_bad_series_is_an_input_error():
         find_statics(rig, backwards, identity)
     with pytest.raises(InputError, match="fewer than 2"):
         find_statics(rig, Series("acc", 0, "RAW_IMU", np.zeros(1), np.zeros(1), np.zeros((1, 3))), identity)
+
+
+def test_fit_all_falls_back_and_says_why():
+    rng_truth = np.random.default_rng(3)
+    truths = {s: sy.draw_truth(rng_truth, s) for s in ("acc", "gyro")}
+    faces = sy.pose_set("faces")
+    steps = [("hold", 1.5)] + [s for p in faces[1:] for s in (("move", p, 1.0), ("hold", 1.5))]
+    t, e, r, seg = sy.trajectory(faces[0], steps)
+    acc, gyro, _, rig = sy.imu_recording({**truths, "mag": truths["acc"]}, t, e, r, seg, {}, None)
+    result = fit_all(prepare(rig, [acc, gyro], identity))
+    fit = result.get("acc")
+    assert fit.method == "regression" and any("S12" in w for w in fit.warnings)
+    assert max(calibration_error(fit.affine, truths["acc"])) < 1e-9
+    assert result.get("gyro").method == "bias" and any("bias only" in w for w in result.warnings)
+    assert result.to_dict()["fits"][0]["sensor"] == "acc"
