@@ -140,7 +140,6 @@ class Vehicle:
         self.last_heartbeat = time.monotonic()
         self._recorders: list[Recorder] = []
         self._heartbeat_times: collections.deque[float] = collections.deque(maxlen=6)
-        self._version = None
         link.add_listener(self._watch)
         self.params = ParamClient(link, self.target, lambda: self.identity.param_encoding)
 

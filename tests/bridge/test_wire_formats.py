@@ -197,6 +197,18 @@ def test_tlog_written_here_is_read_back_by_mavutil(tmp_path):
     assert rep.count("acc") == 19 and rep.series("acc").source == "RAW_IMU"
 
 
+def test_a_tlog_cut_short_by_a_crash_is_still_readable(tmp_path):
+    mav = _mav()
+    path = tmp_path / "crash.tlog"
+    writer = TlogWriter(path)
+    writer.write(_pack(mav, mav.heartbeat_encode(2, 3, 0, 0, 0)))
+    for k in range(10):
+        writer.write(_pack(mav, mav.raw_imu_encode(k * 5000, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0, 0)))
+    # no close(): every packet was flushed as written; now the last one is torn
+    path.write_bytes(path.read_bytes()[:-7])
+    assert replay(path).count("acc") == 9
+
+
 def test_replay_of_a_missing_file_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         replay(tmp_path / "nope.tlog")
