@@ -170,7 +170,8 @@ class Autopilot:
                     continue
                 self.up = True  # boot done: the estimator starts on calibrated gyros, the link wakes up
                 self.next_heartbeat = t
-                self._text(t, 6, f"{self.fw.vehicle_name} V{self.truth.fc.firmware} (mavcal sim)")
+                version = ".".join(str(v) for v in self.truth.fc.version(self.fw.default_firmware))
+                self._text(t, 6, f"{self.fw.vehicle_name} V{version} (mavcal sim)")
             self.ahrs.update(a0[j], g0[j], m0[j], self.dt)
             self.latest = (batch, j, t)
             if t >= self.next_heartbeat:
@@ -251,7 +252,7 @@ class Autopilot:
 
     def _autopilot_version(self):
         fc = self.truth.fc
-        major, minor, patch = fc.version_tuple
+        major, minor, patch = fc.version(self.fw.default_firmware)
         version = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
         return mavlink.MAVLink_autopilot_version_message(
             self.fw.capabilities,

@@ -46,6 +46,7 @@ class Firmware:
     autopilot = 0
     capabilities = 0
     vehicle_name = ""
+    default_firmware = ""
     #: messages this flavour can stream (RAW_IMU only exists on ArduPilot)
     streamable: frozenset[str] = frozenset()
 
@@ -99,6 +100,7 @@ class ArduPilot(Firmware):
         | CAP_PARAM_ENCODE_C_CAST
     )
     vehicle_name = "ArduCopter"
+    default_firmware = "4.6.2"
     streamable = frozenset(
         {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
     )
@@ -275,6 +277,7 @@ class Px4(Firmware):
         | CAP_MAVLINK2
     )
     vehicle_name = "PX4"
+    default_firmware = "1.15.4"
     streamable = frozenset(
         {"SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
     )

@@ -47,7 +47,7 @@ clock_drift_ppm = 0.0         # the FC clock runs (1 + ppm·1e-6) times the simu
 
 [fc]
 uid = "0x0123456789abcdef"    # 64-bit hardware uid (a hex string: TOML ints are signed)
-firmware = "4.6.2"            # major.minor.patch of the flavour's firmware
+firmware = ""                 # major.minor.patch; "" = the flavour's (ArduPilot 4.6.2, PX4 1.15.4)
 board_version = 140           # AUTOPILOT_VERSION.board_version
 vendor_id = 4617
 product_id = 140
@@ -211,7 +211,7 @@ class Link:
 @dataclass
 class Fc:
     uid: str = "0x0123456789abcdef"
-    firmware: str = "4.6.2"
+    firmware: str = ""
     board_version: int = 140
     vendor_id: int = 4617
     product_id: int = 140
@@ -228,7 +228,7 @@ class Fc:
             raise InputError(f"truth: fc.uid must fit in 64 bits, got {self.uid!r}")
         self.uid = f"0x{uid:016x}"
         parts = str(self.firmware).split(".")
-        if len(parts) != 3 or not all(p.isdigit() and int(p) < 256 for p in parts):
+        if self.firmware and (len(parts) != 3 or not all(p.isdigit() and int(p) < 256 for p in parts)):
             raise InputError(f"truth: fc.firmware must be major.minor.patch, got {self.firmware!r}")
         if not 50 <= float(self.loop_hz) <= 2000:
             raise InputError(f"truth: fc.loop_hz must be within 50..2000, got {self.loop_hz!r}")
@@ -240,9 +240,8 @@ class Fc:
     def uid_int(self) -> int:
         return int(self.uid, 16)
 
-    @property
-    def version_tuple(self) -> tuple[int, int, int]:
-        major, minor, patch = (int(p) for p in self.firmware.split("."))
+    def version(self, flavour_default: str) -> tuple[int, int, int]:
+        major, minor, patch = (int(p) for p in (self.firmware or flavour_default).split("."))
         return major, minor, patch
 
 

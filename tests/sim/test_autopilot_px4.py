@@ -60,6 +60,7 @@ def test_identifies_as_px4_with_bytewise_params(px4):
     command(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     version = wait_for(conn, "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert version.flight_sw_version >> 8 == (1 << 16) | (15 << 8) | 4
     device = param_read(conn, "CAL_ACC0_ID")
     assert device.param_type == INT32 and as_int(device.param_value) == truth.imu[0].accel_id
     assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 50) == mavlink.MAV_RESULT_DENIED  # no RAW_IMU stream
