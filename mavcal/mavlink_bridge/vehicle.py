@@ -24,7 +24,7 @@ from mavcal.mavlink_bridge.identity import (
     vehicle_type_name,
 )
 from mavcal.mavlink_bridge.link import Link, wait_for
-from mavcal.mavlink_bridge.params import ParamClient, encoding_from_capabilities
+from mavcal.mavlink_bridge.params import ParamClient, ParamInterface, encoding_from_capabilities
 from mavcal.mavlink_bridge.recorder import Recorder
 
 MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
@@ -130,6 +130,8 @@ def _wait_for_autopilot(link: Link, sysid: int | None, timeout: float, grace: fl
 
 class Vehicle:
     """One autopilot on a link: identity, parameters, commands, reboots, recordings."""
+
+    params: ParamInterface  #: ParamClient on pymavlink, or MavsdkParamClient with backend="mavsdk"
 
     def __init__(self, link: Link, heartbeat) -> None:
         self.link = link

@@ -207,6 +207,7 @@ def test_a_tlog_cut_short_by_a_crash_is_still_readable(tmp_path):
     # no close(): every packet was flushed as written; now the last one is torn
     path.write_bytes(path.read_bytes()[:-7])
     assert replay(path).count("acc") == 9
+    writer.close()
 
 
 def test_replay_of_a_missing_file_is_an_input_error(tmp_path):
@@ -227,3 +228,21 @@ def test_signing_keys_from_bytes_hex_passphrase_and_env(tmp_path, monkeypatch):
         load_signing_key(b"short")
     with pytest.raises(InputError, match="cannot read"):
         load_signing_key(tmp_path / "absent")
+
+
+def test_the_agreed_interface_is_exported():
+    import mavcal.mavlink_bridge as bridge
+    from mavcal.mavlink_bridge._mavsdk import MavsdkParamClient
+
+    assert all(hasattr(bridge, name) for name in bridge.__all__)
+    for name in ("identity", "params", "command_long", "reboot", "record", "close"):
+        assert hasattr(bridge.Vehicle, name) or name in bridge.Vehicle.__annotations__, name
+    for name in ("count", "series", "attitude", "clock", "stop", "lost", "rate_report"):
+        assert hasattr(bridge.Recorder, name), name
+        assert hasattr(bridge.Replay, name) or name in ("stop", "rate_report"), name
+    for cls in (bridge.ParamClient, MavsdkParamClient):
+        for name in ("fetch_all", "get", "set", "set_many", "types"):
+            assert hasattr(cls, name), (cls, name)
+    assert set(bridge.Identity.__dataclass_fields__) >= {
+        "autopilot", "vehicle_type", "firmware_version", "board", "uid", "param_encoding", "imus", "compasses"
+    }  # fmt: skip
