@@ -8,8 +8,8 @@ faster than the loop allows are denied; a reboot silences the link, restarts the
 clears the streams. Every timestamp is FC time: simulated time since boot, with the truth's clock
 offset and drift.
 
-Known simplifications: HIGHRES_IMU carries the mag in gauss as the MAVLink spec says (the ArduPilot
-snapshot in autopilot_facts.md sent microgauss, fixed upstream by PR #32286); there is no SCALED_IMU3;
+Known simplifications: HIGHRES_IMU carries the mag in gauss as the MAVLink spec says, unless the
+truth's [fc] highres_mag_bug asks for the ArduPilot snapshot's microgauss; there is no SCALED_IMU3;
 the compass reads from the first sample (the real one reads 0 for a few seconds); PX4 streams nothing
 until asked, like ArduPilot (a real PX4 has default rates).
 """
@@ -239,6 +239,8 @@ class Autopilot:
             return mavlink.MAVLink_scaled_imu2_message(ms, *self._imu_fields(1, 1), i16(self._temperature(1, t) * 100))
         if name == "HIGHRES_IMU":
             a, g, m = self._sample("acc", 0), self._sample("gyr", 0), self._sample("mag", 0)
+            if self.truth.fc.highres_mag_bug and self.fw.flavour == "ardupilot":
+                m = [v * 1e6 for v in m]  # get_field() (mG) * 1000 "to gauss"
             return mavlink.MAVLink_highres_imu_message(
                 usec, *a, *g, *m, 1013.25, 0.0, 0.0, self._temperature(0, t), 0x11FF, 0
             )

@@ -54,6 +54,8 @@ product_id = 140
 loop_hz = 400.0               # the firmware's IMU sample/loop rate
 boot_delay = 1.0              # s from power-on to the first HEARTBEAT
 reboot_time = 5.0             # s the link stays quiet after MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+highres_mag_bug = false       # ArduPilot only: HIGHRES_IMU mag in microgauss, as the 4.7-dev snapshot of
+                              # autopilot_facts.md sent it (fixed upstream by PR #32286)
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -218,8 +220,10 @@ class Fc:
     loop_hz: float = 400.0
     boot_delay: float = 1.0
     reboot_time: float = 5.0
+    highres_mag_bug: bool = False
 
     def __post_init__(self) -> None:
+        self.highres_mag_bug = bool(self.highres_mag_bug)
         try:
             uid = int(str(self.uid), 0)
         except ValueError:

@@ -30,6 +30,7 @@ GYRO_O = [0.01, 0.02, -0.03]
 def truth() -> Truth:
     t = Truth.ideal()
     t.imu = [Imu(gyro_o=GYRO_O)]
+    t.fc.highres_mag_bug = True
     return t
 
 
@@ -114,6 +115,15 @@ def test_gyro_calibration_command_measures_the_offset(bench):
     for p2, p5 in ((0, 76), (76, 0)):  # force-save accel and compass calibration
         ack = command(conn, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, p2, 0, 0, p5)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_highres_imu_has_floats_and_the_snapshots_microgauss_mag_when_asked_for(bench):
+    _, conn = bench
+    command(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+    msg = wait_for(conn, "HIGHRES_IMU")
+    field = Truth.ideal().earth.field_ned  # level ideal plate: m_B = m_E
+    assert msg.xmag == pytest.approx(field[0] * 1e6, rel=1e-6)
+    assert msg.zacc == pytest.approx((-G0 - 0.5) * 1.05, abs=1e-4)  # INS_ACCOFFS_Z / INS_ACCSCAL_Z set above
 
 
 def test_reboot_goes_quiet_restarts_boot_time_and_clears_streams(bench):
