@@ -51,6 +51,8 @@ class JobRequest(BaseModel):
     upload: bool = True
     expected_uid: int | None = Field(None, ge=0, lt=2**64)
     thresholds: dict[str, float] = Field(default_factory=dict, description="acceptance thresholds")
+    gravity: float | None = Field(None, gt=0, description="local gravity, m/s² (default: standard)")
+    field_intensity: float | None = Field(None, gt=0, description="local field, gauss (default: the compass's)")
 
 
 @dataclass
@@ -155,6 +157,8 @@ class JobBoard:
             out=self.out / f"job-{job.id}-s{job.session_id}",
             expected_uid=request.expected_uid,
             thresholds=request.thresholds,
+            gravity=request.gravity,
+            field_intensity=request.field_intensity,
         )
         calibrate = self._calibrate
         if calibrate is None:

@@ -51,10 +51,14 @@ def session_options(
     out: Path | None = None,
     expected_uid: int | None = None,
     thresholds: dict[str, float] | None = None,
+    gravity: float | None = None,
+    field_intensity: float | None = None,
 ):
-    """The single session's options for a board on ``rig`` (shared by the fleet runner and the API)."""
+    """The single session's options for a board on ``rig`` (shared by the fleet runner and the API);
+    ``gravity`` and ``field_intensity`` are the station's local values, None for the session's defaults."""
     from mavcal.service.session import CalibrateOptions
 
+    local = {"gravity": gravity, "field_intensity": field_intensity}
     return CalibrateOptions(
         fc=fc or rig.fc,
         rig=rig.port,
@@ -65,6 +69,7 @@ def session_options(
         out=out,
         expected_uid=expected_uid,
         thresholds=dict(thresholds or {}),
+        **{key: value for key, value in local.items() if value is not None},
     )
 
 
@@ -294,6 +299,8 @@ class BatchRunner:
             out=out,
             expected_uid=vehicle.uid,
             thresholds=batch.thresholds,
+            gravity=batch.gravity,
+            field_intensity=batch.field_intensity,
         )
         calibrate = self._calibrate or _real_calibrate()
         try:

@@ -12,6 +12,8 @@ Schema (every key not marked optional is required; unknown keys are refused so t
     mount = "detect"                # optional, "detect": wait for a heartbeat with a new uid on the rig's
                                     #   link; "prompt": ask the operator to press Enter (default "detect")
     detect_timeout = 600.0          # optional, s to wait for the next FC's heartbeat
+    gravity = 9.80665               # optional, local gravity at the station, m/s² (default: the session's)
+    field_intensity = 0.4595        # optional, local magnetic field, gauss (default: keep the compass's scale)
     [batch.thresholds]              # optional, acceptance thresholds handed to the session (name = number)
     attitude_error_deg = 2.0
 
@@ -70,6 +72,8 @@ class BatchOptions:
     mount: str = "detect"
     detect_timeout: float = 600.0
     thresholds: dict[str, float] = field(default_factory=dict)
+    gravity: float | None = None
+    field_intensity: float | None = None
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,8 @@ def resolve_store_url(url: str, base: Path) -> str:
 
 def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
     where = f"{path}: batch"
-    _only(table, {"name", "plan", "upload", "store", "out", "mount", "detect_timeout", "thresholds"}, where)
+    allowed = {"name", "plan", "upload", "store", "out", "mount", "detect_timeout", "thresholds"}
+    _only(table, allowed | {"gravity", "field_intensity"}, where)
     base = path.parent
     thresholds = _get(table, "thresholds", dict, where, {})
     for key, value in thresholds.items():
@@ -142,6 +147,7 @@ def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
     if timeout <= 0:
         raise InputError(f"{where}.detect_timeout: must be positive, got {timeout}")
     store = _get(table, "store", str, where, "sqlite:///fleet.db")
+    local = {key: _positive(table, key, where) for key in ("gravity", "field_intensity")}
     return BatchOptions(
         name=_get(table, "name", str, where, path.stem),
         store=resolve_store_url(store, base),
@@ -151,6 +157,7 @@ def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
         mount=mount,
         detect_timeout=timeout,
         thresholds={k: float(v) for k, v in thresholds.items()},
+        **local,
     )
 
 
@@ -205,6 +212,13 @@ def _get(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: 
     if isinstance(value, str) and not value.strip():
         raise InputError(f"{where}.{key}: must not be empty")
     return value
+
+
+def _positive(table: dict[str, Any], key: str, where: str) -> float | None:
+    value = _get(table, key, (int, float), where, None)
+    if value is not None and not value > 0:
+        raise InputError(f"{where}.{key}: must be positive, got {value}")
+    return None if value is None else float(value)
 
 
 def _table(data: dict[str, Any], key: str, path: Path) -> dict[str, Any]:

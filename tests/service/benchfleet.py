@@ -37,6 +37,11 @@ def truth_uid(truth: dict) -> int:
     return int(truth["fc"]["uid"], 16)
 
 
+def local_field(truth: dict) -> float:
+    """The station's field intensity in gauss (a real station takes it from a world magnetic model)."""
+    return float(truth.get("earth", {}).get("field_intensity", 0.4595))
+
+
 class BoardSwapper:
     """The operator at the bench: mounting vehicle V on rig R = restarting that rig's bench with V's truth,
     on the same UDP port and the same serial link path (V's own --state-dir keeps its parameters)."""

@@ -280,14 +280,15 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
     """The real session behind the API: one job on a virtual bench, followed over SSE to its verdict."""
     from mavcal.service.simproc import run_bench
 
-    from .benchfleet import SPEEDUP, outside_3_sigma, truth_uid, write_truth
+    from .benchfleet import SPEEDUP, local_field, outside_3_sigma, truth_uid, write_truth
 
     truth_path, truth = write_truth(tmp_path, 21)
     store = Store(f"sqlite:///{tmp_path / 'store.db'}")
     with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
         rigs = [RigSpec("bench", bench.fc, port=bench.serial)]
         with serving(create_app(store, rigs, TOKEN, out=tmp_path / "sessions")) as client:
-            job = client.post("/jobs", json={"rig": "bench", "expected_uid": truth_uid(truth)}, headers=AUTH).json()
+            body = {"rig": "bench", "expected_uid": truth_uid(truth), "field_intensity": local_field(truth)}
+            job = client.post("/jobs", json=body, headers=AUTH).json()
             assert client.post("/jobs", json={"rig": "bench"}, headers=AUTH).status_code == 409
             phases, ended = [], None
             with client.stream("GET", f"/jobs/{job['id']}/events", headers=AUTH) as stream:

@@ -26,11 +26,12 @@ from mavcal.service.manifest import load_manifest
 from mavcal.service.simproc import free_udp_port
 from mavcal.service.store import Store
 
-from .benchfleet import BoardSwapper, outside_3_sigma, truth_uid, write_truth
+from .benchfleet import BoardSwapper, local_field, outside_3_sigma, truth_uid, write_truth
 
 
-def manifest_text(rigs: dict[str, tuple[int, Path]], vehicles: list[tuple[str, int | None]]) -> str:
+def manifest_text(rigs: dict[str, tuple[int, Path]], vehicles: list[tuple[str, int | None]], field: float) -> str:
     text = '[batch]\nname = "line"\nplan = "fast"\nmount = "detect"\ndetect_timeout = 60\n'
+    text += f"field_intensity = {field}\n"
     for name, (port, link) in rigs.items():
         text += f'[[rigs]]\nname = "{name}"\nport = "{link}"\nfc = "udpin:127.0.0.1:{port}"\n'
     for name, uid in vehicles:
@@ -57,7 +58,8 @@ def test_two_rigs_run_side_by_side(tmp_path):
     seeds = {"quad-a": 31, "quad-b": 32}
     truths = {v: write_truth(tmp_path, s) for v, s in seeds.items()}
     manifest_path = tmp_path / "line.toml"
-    manifest_path.write_text(manifest_text(rigs, [("quad-a", None), ("quad-b", truth_uid(truths["quad-b"][1]))]))
+    vehicles = [("quad-a", None), ("quad-b", truth_uid(truths["quad-b"][1]))]
+    manifest_path.write_text(manifest_text(rigs, vehicles, local_field(truths["quad-a"][1])))
     manifest = load_manifest(manifest_path)
     store = Store(manifest.batch.store)
     swapper = BoardSwapper(tmp_path, rigs, {v: p for v, (p, _) in truths.items()})
@@ -82,7 +84,7 @@ def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
     uids = {v: truth_uid(t) for v, (_, t) in truths.items()}
     vehicles = [(v, uids[v] if i % 2 == 0 else None) for i, v in enumerate(seeds)]  # some uids given, some not
     manifest_path = tmp_path / "line.toml"
-    manifest_path.write_text(manifest_text({"rig-a": (port, link)}, vehicles))
+    manifest_path.write_text(manifest_text({"rig-a": (port, link)}, vehicles, local_field(truths["quad-1"][1])))
     store = Store(load_manifest(manifest_path).batch.store)
     swapper = BoardSwapper(tmp_path, {"rig-a": (port, link)}, {v: p for v, (p, _) in truths.items()})
     cmd = [sys.executable, "-m", "mavcal.service.fleet_cli", "fleet", "run", str(manifest_path)]

@@ -17,6 +17,8 @@ upload = false
 store = "sqlite:///results.db"
 mount = "prompt"
 detect_timeout = 30
+gravity = 9.8036
+field_intensity = 0.46
 [batch.thresholds]
 attitude_error_deg = 2.5
 
@@ -55,6 +57,7 @@ def test_a_full_manifest_reads_with_paths_relative_to_it(tmp_path):
     assert m.batch.mount == "prompt" and m.batch.detect_timeout == 30.0
     assert m.batch.thresholds == {"attitude_error_deg": 2.5}
     assert m.batch.out == tmp_path / "sessions"
+    assert m.batch.gravity == 9.8036 and m.batch.field_intensity == 0.46
     assert [r.name for r in m.rigs] == ["rig-a", "rig-b"]
     assert m.rigs[0].port == "/dev/ttyUSB0" and m.rigs[0].config is None
     assert m.rigs[1].config == tmp_path / "rig-b.toml" and m.rigs[1].port is None
@@ -68,6 +71,7 @@ def test_defaults_need_only_rigs_and_vehicles(tmp_path):
     m = load_manifest(write(tmp_path, '[[rigs]]\nname="r"\nport="/dev/x"\nfc="udp:14550"\n[[vehicles]]\nname="v"\n'))
     assert m.batch.name == "fleet" and m.batch.plan == "fast" and m.batch.upload is True
     assert m.batch.mount == "detect" and m.batch.store == f"sqlite:///{(tmp_path / 'fleet.db').resolve()}"
+    assert m.batch.gravity is None and m.batch.field_intensity is None
 
 
 def test_an_absolute_or_server_store_url_is_kept(tmp_path):
@@ -82,6 +86,8 @@ def test_an_absolute_or_server_store_url_is_kept(tmp_path):
         ("upload = false", 'upload = "no"', "batch.upload"),
         ('mount = "prompt"', 'mount = "wait"', "batch.mount"),
         ("detect_timeout = 30", "detect_timeout = -1", "batch.detect_timeout"),
+        ("gravity = 9.8036", "gravity = 0", "batch.gravity"),
+        ("field_intensity = 0.46", 'field_intensity = "strong"', "batch.field_intensity"),
         ("attitude_error_deg = 2.5", 'attitude_error_deg = "big"', "thresholds.attitude_error_deg"),
         ('port = "/dev/ttyUSB0"', 'port = "/dev/ttyUSB0"\nconfig = "x.toml"', "rigs[0]"),
         ('fc = "udpin:127.0.0.1:14550"', "", "rigs[0].fc"),
