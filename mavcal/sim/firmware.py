@@ -75,7 +75,8 @@ class Firmware:
     def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def correct_gyro(self, i: int, x: np.ndarray) -> np.ndarray:
+    def correct_gyro(self, i: int, x: np.ndarray, *, calibrating: bool = False) -> np.ndarray:
+        """``calibrating``: a gyro calibration is running, so the stored offsets are left out."""
         raise NotImplementedError
 
     def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
