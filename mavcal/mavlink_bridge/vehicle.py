@@ -29,6 +29,7 @@ from mavcal.mavlink_bridge.recorder import Recorder
 
 MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_RESULT_IN_PROGRESS = 5
 #: heartbeat types that are not the autopilot even when they claim an autopilot type
 _NOT_AUTOPILOT_TYPES = {5, 6, 18, 26, 27, 30, 31, 32, 34, 36, 42}  # tracker, GCS, onboard, gimbal, ADSB, camera...
@@ -89,7 +90,12 @@ def connect(
     try:
         if key is not None:
             link.conn.setup_signing(key, sign_outgoing=True)
-        heartbeat = _wait_for_autopilot(link, sysid, timeout)
+        try:
+            heartbeat = _wait_for_autopilot(link, sysid, timeout)
+        except LinkError as exc:
+            if key is None:
+                raise
+            raise LinkError(f"{exc} (signing is on: packets without our key are not accepted)") from exc
         vehicle = Vehicle(link, heartbeat)
         if backend == "mavsdk":
             from mavcal.mavlink_bridge._mavsdk import MavsdkParamClient
@@ -174,12 +180,14 @@ class Vehicle:
             compid=self.target[1],
         )
 
-    def _autopilot_version(self, attempts: int = 3, wait: float = 1.0):
+    def _autopilot_version(self, wait: float = 1.0):
+        """AUTOPILOT_VERSION by MAV_CMD_REQUEST_MESSAGE (twice), then the older REQUEST_AUTOPILOT_CAPABILITIES."""
         link = self.link
+        msg_id = mavlink().MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        requests = [(MAV_CMD_REQUEST_MESSAGE, msg_id)] * 2 + [(MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)]
         with link.subscribe("AUTOPILOT_VERSION") as q:
-            for _ in range(attempts):
-                msg_id = mavlink().MAVLINK_MSG_ID_AUTOPILOT_VERSION
-                link.send(link.mav.command_long_encode(*self.target, MAV_CMD_REQUEST_MESSAGE, 0, msg_id, *[0] * 6))
+            for command, param1 in requests:
+                link.send(link.mav.command_long_encode(*self.target, command, 0, param1, *[0] * 6))
                 got = wait_for(q, self._from_vehicle, time.monotonic() + wait)
                 if got is not None:
                     return got[0]
@@ -197,6 +205,11 @@ class Vehicle:
 
     def _from_vehicle(self, msg) -> bool:
         return (msg.get_srcSystem(), msg.get_srcComponent()) == self.target
+
+    @property
+    def heartbeat_age(self) -> float:
+        """Host seconds since the autopilot's last heartbeat (a silent link shows here first)."""
+        return time.monotonic() - self.last_heartbeat
 
     # -- commands --------------------------------------------------------------------------
     def command_long(self, command: int, *params: float, timeout: float = 3.0, resend: bool = True) -> int:

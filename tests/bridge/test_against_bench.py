@@ -34,6 +34,7 @@ def test_connect_and_identify(request, flavour, firmware, encoding):
     bench = request.getfixturevalue("ap" if flavour == "ardupilot" else "px4")
     with connect(bench.fc, timeout=10) as vehicle:
         ident = vehicle.identity
+        assert vehicle.heartbeat_age < 2.0 / SPEEDUP + 0.5
     assert ident.autopilot == flavour and ident.vehicle_type == "quadrotor"
     assert ident.firmware_version == firmware and ident.uid == 0x0123456789ABCDEF
     assert ident.board == "board_version=140 usb=1209:008c"

@@ -62,5 +62,5 @@ def test_with_the_key_both_directions_are_accepted(signed_peer):
 
 def test_with_a_wrong_key_nothing_gets_through(signed_peer):
     port, peer = signed_peer
-    with pytest.raises(LinkError, match="no heartbeat"):
+    with pytest.raises(LinkError, match="no heartbeat.*signing is on"):
         connect(f"udpin:127.0.0.1:{port}", signing_key=bytes(32 * [7]), timeout=1.0)
