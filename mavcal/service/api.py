@@ -323,17 +323,19 @@ def create_app(
 
     @api.get("/sessions/{session_id}/params", tags=["sessions"], response_class=PlainTextResponse)
     def get_params(
-        session_id: int, format: Annotated[Literal["param", "parm", "params", "json"], Query()] = "param"
+        session_id: int,
+        format: Annotated[Literal["param", "parm", "params", "json", "backup"], Query()] = "param",
     ) -> Response:
-        """The parameter file the session exported (ArduPilot .param, MAVProxy .parm, QGC .params, JSON)."""
-        session = _session(store, session_id)
-        folder = Path(session["bundle"]) / "params" if session["bundle"] else None
-        files = sorted(folder.glob(f"*{PARAM_FORMATS[format]}")) if folder and folder.is_dir() else []
+        """A parameter file of the session: what it exported (ArduPilot .param, MAVProxy .parm, QGC
+        .params, JSON), or ``backup``, every parameter before the first change (QGC .params)."""
+        folder = _bundle(store, session_id) / "params"
+        files = sorted(folder.glob("backup-*.params")) if folder.is_dir() else []
+        if format != "backup":
+            files = [f for f in sorted(folder.glob(f"*{PARAM_FORMATS[format]}")) if f not in files]
         if not files:
-            raise HTTPException(404, f"session {session_id} has no exported {format} parameter file")
+            raise HTTPException(404, f"session {session_id} has no {format} parameter file")
         media = "application/json" if format == "json" else "text/plain"
-        name = f"session-{session_id}{PARAM_FORMATS[format]}"
-        headers = {"Content-Disposition": f'attachment; filename="{name}"'}
+        headers = {"Content-Disposition": f'attachment; filename="session-{session_id}-{files[0].name}"'}
         return Response(files[0].read_bytes(), media_type=media, headers=headers)
 
     app.include_router(api)

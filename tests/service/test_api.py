@@ -52,6 +52,7 @@ class HeldSession:
                 raise UserAbort("stopped by the operator")
         (opts.out / "params").mkdir(parents=True)
         (opts.out / "params" / "calibration.param").write_text("INS_ACCOFFS_X,0.125\n")
+        (opts.out / "params" / "backup-20261214T180900Z.params").write_text("1\t1\tINS_ACCOFFS_X\t0.0\t9\n")
         (opts.out / "calibration.json").write_text("{}")
         return {
             "ok": self.ok,
@@ -207,12 +208,14 @@ def test_a_job_runs_streams_its_progress_and_its_results_can_be_fetched(service)
     assert result["params"] == {"INS_ACCOFFS_X": 0.125}
     param = client.get(f"/sessions/{sid}/params", headers=AUTH)
     assert param.status_code == 200 and param.text == "INS_ACCOFFS_X,0.125\n"
+    backup = client.get(f"/sessions/{sid}/params", params={"format": "backup"}, headers=AUTH)
+    assert backup.status_code == 200 and backup.text == "1\t1\tINS_ACCOFFS_X\t0.0\t9\n"
     assert client.get(f"/sessions/{sid}/params", params={"format": "params"}, headers=AUTH).status_code == 404
     assert client.get(f"/sessions/{sid}/params", params={"format": "xml"}, headers=AUTH).status_code == 422
     bundle = client.get(f"/sessions/{sid}/bundle", headers=AUTH)
     assert bundle.headers["content-type"] == "application/zip"
     names = zipfile.ZipFile(io.BytesIO(bundle.content)).namelist()
-    assert sorted(names) == ["calibration.json", "params/calibration.param"]
+    assert sorted(names) == ["calibration.json", "params/backup-20261214T180900Z.params", "params/calibration.param"]
     assert [fc["uid"] for fc in client.get("/fcs", headers=AUTH).json()] == [77]
     history = client.get("/fcs/77", headers=AUTH).json()
     assert [s["id"] for s in history["sessions"]] == [sid] and history["drift"] == []
@@ -302,6 +305,11 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
                             ended = data
                             break
                         phases.append(data["phase"])
+            sid = ended["session_id"]
+            param = client.get(f"/sessions/{sid}/params", headers=AUTH)
+            bundle = zipfile.ZipFile(io.BytesIO(client.get(f"/sessions/{sid}/bundle", headers=AUTH).content))
+    assert "calibration.json" in bundle.namelist() and "manifest.json" in bundle.namelist()
+    assert param.status_code == 200 and "INS_ACCOFFS_X" in param.text
     assert ended["status"] == "done", ended["error"]
     assert len(set(phases)) >= 3, phases
     session = store.session(ended["session_id"])
