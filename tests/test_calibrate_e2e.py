@@ -30,7 +30,21 @@ def demo(tmp_path_factory) -> tuple[Path, dict, int]:
     )
     out = tmp / "session"
     proc = subprocess.run(
-        [sys.executable, "-m", "mavcal", "demo", "--truth", str(truth), "--speedup", "5", "--out", str(out), "--json"],
+        [
+            sys.executable,
+            "-m",
+            "mavcal",
+            "demo",
+            "--truth",
+            str(truth),
+            "--speedup",
+            "5",
+            "--out",
+            str(out),
+            "--json",
+            "--field-intensity",
+            str(tomllib.loads(truth.read_text())["earth"]["field_intensity"]),
+        ],
         capture_output=True,
         text=True,
         timeout=900,
@@ -49,17 +63,25 @@ def test_demo_ends_with_a_verdict_and_a_complete_bundle(demo):
     assert list((out / "params").glob("backup-*.params"))
 
 
-def test_accelerometer_fit_against_the_truth(demo):
+def _truth_of(truth: dict, sensor: str, instance: int) -> Affine3:
+    if sensor == "mag":
+        c = truth["compass"][instance]
+        return Affine3(np.array(c["M"]), np.array(c["o"]))
+    imu = truth["imu"][instance]
+    key = "accel" if sensor == "acc" else "gyro"
+    return Affine3(np.array(imu[f"{key}_M"]), np.array(imu[f"{key}_o"]))
+
+
+@pytest.mark.parametrize("sensor", ["acc", "gyro", "mag"])
+def test_primary_sensor_fits_within_three_sigma_of_the_truth(demo, sensor):
     out, truth, code = demo
     if code == 5:
         pytest.fail(f"fit failed: {json.loads((out / 'result.json').read_text())['error']}")
-    cal = json.loads((out / "calibration.json").read_text())
-    imu = truth["imu"][0]
-    expected = Affine3(np.array(imu["accel_M"]), np.array(imu["accel_o"])).inverse()
-    fit = cal["sensors"]["acc0"]
-    # measured: 0.5 % on K and 5 mm/s² on b with the bench's unmodelled rig errors (see the issue note)
-    assert np.max(np.abs(np.array(fit["K"]) - expected.A)) < 0.01
-    assert np.max(np.abs(np.array(fit["b"]) - expected.c)) < 0.02
+    fit = json.loads((out / "calibration.json").read_text())["sensors"][f"{sensor}0"]
+    expected = _truth_of(truth, sensor, 0).inverse()  # a perfect fit inverts the forward model
+    k_err = (np.array(fit["K"]) - expected.A) / np.array(fit["sigma_K"])
+    b_err = (np.array(fit["b"]) - expected.c) / np.array(fit["sigma_b"])
+    assert np.max(np.abs(k_err)) < 3 and np.max(np.abs(b_err)) < 3, (k_err.round(1), b_err.round(1))
 
 
 def test_refit_reproduces_calibration_json(demo):

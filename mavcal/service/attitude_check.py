@@ -18,11 +18,14 @@ RATE_HZ = 50.0
 ALIGN_S = 1.0  #: the phase opens still at level: heading and field direction are fixed there
 
 
-def ekf_attitude(phase: Phase, fit, flavour: str, params: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+def ekf_attitude(
+    phase: Phase, fit, flavour: str, params: dict[str, float], noise: dict | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(t on the phase's clock, euler (N, 3)) of the EKF over the primary IMU and compass.
 
     With ``fit`` None the sensors are used as the FC sent them; with a fit they are first taken back to
     raw through the exact inverse of the chain ``params`` describe, then calibrated with the full fit.
+    ``noise`` (Allan reports per sensor) sets the measurement noise; the floors of calib.ekf bound it.
     """
     series = {k: phase.series.get((k, 0)) for k in ("acc", "gyro", "mag")}
     if any(s is None for s in series.values()):
@@ -47,8 +50,14 @@ def ekf_attitude(phase: Phase, fit, flavour: str, params: dict[str, float]) -> t
         [gravity, field_ned], [data["acc"][:m].mean(axis=0), data["mag"][:m].mean(axis=0)], weights=[100.0, 1.0]
     )
     x, y, z, w = r_eb.as_quat()
-    sigma = {k: np.full(3, SIGMA_FLOOR[k]) for k in data}
-    est = run_ekf(1.0 / RATE_HZ, data["acc"], data["gyro"], data["mag"], field_ned, sigma, q0=np.array([w, x, y, z]))
+    dt = 1.0 / RATE_HZ
+    sigma = {
+        k: np.maximum(noise[k].std_of_average(dt), SIGMA_FLOOR[k])
+        if noise and k in noise
+        else np.full(3, SIGMA_FLOOR[k])
+        for k in data
+    }
+    est = run_ekf(dt, data["acc"], data["gyro"], data["mag"], field_ned, sigma, q0=np.array([w, x, y, z]))
     return grid, est
 
 

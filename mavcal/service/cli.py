@@ -22,6 +22,12 @@ def _add_calibrate_options(p: argparse.ArgumentParser, *, demo: bool) -> None:
     up.add_argument("--upload", dest="upload", action="store_true", default=True, help="upload the result (default)")
     up.add_argument("--no-upload", dest="upload", action="store_false", help="fit and verify, change nothing")
     p.add_argument("--out", type=Path, help="session folder (default: a new one under ./mavcal-sessions)")
+    p.add_argument("--gravity", type=float, default=9.80665, help="local gravity, m/s² (default: standard)")
+    p.add_argument(
+        "--field-intensity",
+        type=float,
+        help="local magnetic field intensity, gauss (default: keep the compass's scale)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress, only the verdict")
     p.add_argument("--json", action="store_true", help="print the verdict as JSON")
     bench = p.add_argument_group("virtual bench (with --sim / demo)")
@@ -63,6 +69,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         upload=args.upload,
         out=args.out,
         fc_sysid=args.fc_sysid,
+        gravity=args.gravity,
+        field_intensity=args.field_intensity,
     )
     with ConsoleProgress(enabled=not (args.quiet or args.json)) as progress:
         if args.sim:

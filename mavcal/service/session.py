@@ -18,9 +18,11 @@ import datetime as dt
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mavcal import __version__
 from mavcal.conventions.frames import G0
@@ -38,6 +40,9 @@ Progress = Callable[[dict], None]
 
 #: streams recorded in every phase, in Hz (HIGHRES_IMU gives float accel/gyro for the primary IMU)
 RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
+#: the autopilots' boot-time gyro calibrations: left on, they overwrite the uploaded gyro offsets at the
+#: next boot (and an upload that needs a reboot could never read its own offsets back)
+BOOT_GYRO_CAL = ("INS_GYR_CAL", "IMU_GYRO_CAL_EN")
 #: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
 DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
 
@@ -169,7 +174,7 @@ class _Session:
                     if self.opts.upload:
                         self._upload(vehicle, projection)
                     after = self._record(vehicle, rig, verify, "verify_after")
-                    self._verify(fit, projection, before, after)
+                    self._verify(fit, projection, calib, before, after)
                 except BaseException:
                     self._restore(vehicle)
                     raise
@@ -249,6 +254,8 @@ class _Session:
 
         self.emit("project")
         projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
+        keep = {n: 0.0 for n in BOOT_GYRO_CAL if n in self.backup and ("gyro", 0) in fit.fits}
+        projection = replace(projection, values={**projection.values, **keep})
         validate(self.flavour, projection.values, self.backup)
         self.result.params = projection.values
         self.result.calibration["projection"] = {
@@ -280,7 +287,7 @@ class _Session:
 
         self.emit("upload")
         self.changed = True
-        report = upload(vehicle, projection.values, self.bundle)
+        report = upload(vehicle, projection.values, self.bundle, current=self.backup)
         self.result.calibration["upload"] = {
             "changed": {n: list(v) for n, v in report.changed.items()},
             "rebooted": report.rebooted,
@@ -303,18 +310,26 @@ class _Session:
                 f"{self.backup_path} --fc {self.opts.fc}"
             )
 
-    def _verify(self, fit, projection, before: Phase, after: Phase) -> None:
+    def _verify(self, fit, projection, calib: Phase, before: Phase, after: Phase) -> None:
+        from mavcal.service.plots import fit_plot_data, maneuver_plot_data, noise_reports
         from mavcal.service.verification import verify
 
         self.emit("verify")
-        verification = verify(fit, projection, before, after, self.flavour, self.backup, self.bundle)
+        noise = noise_reports(calib, self.flavour, self.backup)
+        self.result.calibration["noise"] = {k: r.to_dict() for k, r in noise.items()}
+        write_json(self.bundle / "calibration.json", self.result.calibration)
+        verification, estimates = verify(fit, projection, before, after, self.flavour, self.backup, noise)
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
+        plots = fit_plot_data(calib, fit, self.flavour, self.backup, noise)
+        plots |= maneuver_plot_data(before, after, estimates["ekf_before"], estimates["ekf_after"])
+        np.savez_compressed(self.bundle / "plot_data.npz", **plots)
         worst = verification["after_worst"]
-        if worst["rms_deg"] > self.thresholds["verify_rms_deg"] or worst["max_deg"] > self.thresholds["verify_max_deg"]:
+        limits = self.thresholds["verify_rms_deg"], self.thresholds["verify_max_deg"]
+        if worst["rms_deg"] > limits[0] or worst["max_deg"] > limits[1]:
             raise VerificationError(
                 f"attitude error after calibration {worst['rms_deg']:.2f} deg RMS / {worst['max_deg']:.2f} deg max "
-                f"exceeds {self.thresholds['verify_rms_deg']} / {self.thresholds['verify_max_deg']} deg"
+                f"exceeds {limits[0]} / {limits[1]} deg"
             )
 
 

@@ -8,8 +8,6 @@ Heading is aligned first on the opening level pose: the rig's yaw zero is not ma
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from mavcal.rig import plans
@@ -41,15 +39,20 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def aligned(t_est: np.ndarray, euler_est: np.ndarray, phase: Phase) -> np.ndarray:
+    """The estimate at the rig's samples, its heading shifted to the rig's yaw on the opening level pose."""
+    rig = phase.rig
+    est = np.column_stack([np.interp(rig.t_host, t_est, np.unwrap(euler_est[:, k])) for k in range(3)])
+    level = np.asarray(rig.segment) == 0
+    if np.any(level):
+        est[:, 2] -= np.median(_wrap(est[level, 2] - rig.joints[level, 2]))
+    return est
+
+
 def errors(t_est: np.ndarray, euler_est: np.ndarray, phase: Phase) -> dict:
     """Per maneuver error statistics of an attitude estimate (times on the rig log's clock)."""
     rig = phase.rig
-    ref = np.asarray(rig.joints, float)
-    est = np.column_stack([np.interp(rig.t_host, t_est, np.unwrap(euler_est[:, k])) for k in range(3)])
-    err = _wrap(est - ref)
-    level = np.asarray(rig.segment) == 0
-    if np.any(level):
-        err[:, 2] = _wrap(err[:, 2] - np.median(err[level, 2]))
+    err = _wrap(aligned(t_est, euler_est, phase) - np.asarray(rig.joints, float))
     inside = (rig.t_host >= t_est[0]) & (rig.t_host <= t_est[-1])
     result = []
     for name, axis, idx in maneuvers(phase):
@@ -84,17 +87,21 @@ def autopilot_errors(phase: Phase) -> dict:
     return errors(np.asarray(t_host), np.asarray(euler), phase)
 
 
-def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: dict, bundle: Path) -> dict:
-    """verification.json: per source and maneuver the error statistics; ``after_worst`` decides pass/fail."""
+def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: dict, noise: dict):
+    """verification.json (per source and maneuver the error statistics; ``after_worst`` decides pass/fail)
+    and the EKF estimates behind it (for the report's plots)."""
     from mavcal.service.attitude_check import ekf_attitude
 
     new_params = {**backup, **projection.values}
+    estimates = {
+        "ekf_before": ekf_attitude(before, None, flavour, backup, noise),
+        "ekf_after": ekf_attitude(after, None, flavour, new_params, noise),
+        "ekf_full_fit": ekf_attitude(after, fit, flavour, new_params, noise),
+    }
     sources = {
         "autopilot_before": autopilot_errors(before),
         "autopilot_after": autopilot_errors(after),
-        "ekf_before": errors(*ekf_attitude(before, None, flavour, backup), before),
-        "ekf_after": errors(*ekf_attitude(after, None, flavour, new_params), after),
-        "ekf_full_fit": errors(*ekf_attitude(after, fit, flavour, new_params), after),
+        **{label: errors(*est, before if label == "ekf_before" else after) for label, est in estimates.items()},
     }
     names = [m["name"] for m in sources["ekf_after"]["maneuvers"]]
     table = []
@@ -105,8 +112,9 @@ def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: d
                 row[label] = s["maneuvers"][k]
         table.append(row)
     worst = sources["ekf_after"]
-    return {
+    verification = {
         "maneuvers": table,
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
         "after_worst": {"rms_deg": worst["rms_deg"], "max_deg": worst["max_deg"]},
     }
+    return verification, estimates

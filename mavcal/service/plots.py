@@ -1,0 +1,80 @@
+"""What report.html plots, taken from a session's phases and fits: per-pose residuals, the compass data
+against the sphere, Allan deviation, and per maneuver the attitude (reference, before, after)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mavcal.calib import segments
+from mavcal.calib.noise import NoiseReport, allan_noise
+from mavcal.conventions.frames import specific_force
+from mavcal.service.fitting import to_raw
+from mavcal.service.phase import Phase
+
+MAX_POINTS = 3000
+
+
+def noise_reports(phase: Phase, flavour: str, params: dict[str, float]) -> dict[str, NoiseReport]:
+    """Allan deviation of the primary sensors over the longest still pose of the phase (raw data)."""
+    out = {}
+    for sensor in ("acc", "gyro", "mag"):
+        series = phase.series.get((sensor, 0))
+        if series is None:
+            continue
+        raw = to_raw(series, flavour, params)
+        statics = segments.find_statics(phase.rig, raw, phase.fc_to_host)
+        if not statics:
+            continue
+        longest = max(statics, key=lambda p: p.n)
+        sel = (raw.t_fc >= longest.t_fc[0]) & (raw.t_fc <= longest.t_fc[1])
+        rate = 1.0 / float(np.median(np.diff(raw.t_fc[sel])))
+        out[sensor] = allan_noise(raw.xyz[sel], rate, sensor=sensor, instance=0)
+    return out
+
+
+def _decimate(x: np.ndarray) -> np.ndarray:
+    step = max(1, len(x) // MAX_POINTS)
+    return x[::step]
+
+
+def fit_plot_data(phase: Phase, fit, flavour: str, params: dict[str, float], noise: dict[str, NoiseReport]) -> dict:
+    data: dict[str, np.ndarray] = {}
+    for (sensor, inst), f in fit.fits.items():
+        raw = to_raw(phase.series[(sensor, inst)], flavour, params)
+        statics = segments.find_statics(phase.rig, raw, phase.fc_to_host)
+        if not statics:
+            continue
+        cal = f.affine.apply(np.array([p.mean for p in statics]))
+        euler = np.array([p.euler for p in statics])
+        if sensor == "acc":
+            resid = np.linalg.norm(cal - np.array([specific_force(e) for e in euler]), axis=1)
+        elif sensor == "gyro":
+            resid = np.linalg.norm(cal, axis=1)
+        else:
+            resid = np.abs(np.linalg.norm(cal, axis=1) - np.median(np.linalg.norm(cal, axis=1)))
+        data[f"resid_{sensor}{inst}"] = resid
+        if sensor == "mag":
+            data[f"mag_raw_{inst}"] = _decimate(raw.xyz)
+            data[f"mag_cal_{inst}"] = _decimate(f.affine.apply(raw.xyz))
+    for sensor, report in noise.items():
+        data[f"allan_tau_{sensor}0"] = report.taus
+        data[f"allan_adev_{sensor}0"] = report.adev
+    return data
+
+
+def maneuver_plot_data(before: Phase, after: Phase, est_before, est_after) -> dict:
+    """Per maneuver of the after phase: time from its start, encoder reference, EKF before and after (deg)."""
+    from mavcal.service.verification import aligned, maneuvers
+
+    data: dict[str, np.ndarray] = {}
+    pairs = zip(maneuvers(before), maneuvers(after), strict=False)
+    for k, ((_, _, idx_b), (_, _, idx_a)) in enumerate(pairs):
+        t_a = after.rig.t_host[idx_a]
+        t_b = before.rig.t_host[idx_b]
+        rel = t_a - t_a[0]
+        data[f"man_{k}_t"] = rel
+        data[f"man_{k}_ref"] = np.rad2deg(after.rig.joints[idx_a])
+        data[f"man_{k}_after"] = np.rad2deg(aligned(*est_after, after)[idx_a])
+        est_b = np.rad2deg(aligned(*est_before, before)[idx_b])
+        data[f"man_{k}_before"] = np.column_stack([np.interp(rel, t_b - t_b[0], col) for col in est_b.T])
+    return data
