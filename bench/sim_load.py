@@ -87,7 +87,7 @@ def measure(speedup: float, seconds: float) -> dict:
         sock.settimeout(0.1)
         counts: dict[int, int] = {}
         raw: list[int] = []
-        t0, cpu0 = time.monotonic(), cpu_seconds(bench.process.pid)
+        t0, cpu0, own0 = time.monotonic(), cpu_seconds(bench.process.pid), time.process_time()
         while time.monotonic() - t0 < seconds:
             try:
                 packet = sock.recv(65536)
@@ -101,6 +101,7 @@ def measure(speedup: float, seconds: float) -> dict:
                 raw.append(struct.unpack_from("<Q", packet, 10)[0])
         wall = time.monotonic() - t0
         cpu = cpu_seconds(bench.process.pid) - cpu0
+        reader = (time.process_time() - own0) / wall
         poller.terminate()
         poll_rate, poll_ok = (float(v) for v in poller.communicate(timeout=10)[0].split())
         sock.close()
@@ -113,6 +114,7 @@ def measure(speedup: float, seconds: float) -> dict:
         "missing": int(np.sum(np.round(np.diff(t) / 5000.0) - 1)),
         "fc_rate": (t[-1] - t[0]) / 1e6 / (wall * speedup),
         "cpu_per_sim_s": cpu / ((t[-1] - t[0]) / 1e6),
+        "reader_cpu": reader,
         "polls": poll_rate,
         "poll_ok": poll_ok,
     }
@@ -129,7 +131,8 @@ def main() -> None:
             f"RAW_IMU {r['raw_imu']} samples, {r['missing']} missing in FC time; FC time received per "
             f"simulated second {r['fc_rate']:.3f}; CPU per simulated second {1000 * r['cpu_per_sim_s']:.0f} ms "
             f"(needs {100 * r['cpu_per_sim_s'] * r['speedup']:.0f} % of a core to keep up); "
-            f"servo sync reads {r['polls']:.0f}/s ({100 * r['poll_ok']:.0f} % ok)"
+            f"servo sync reads {r['polls']:.0f}/s ({100 * r['poll_ok']:.0f} % ok); "
+            f"this reader used {100 * r['reader_cpu']:.0f} % of a core"
         )
 
 

@@ -53,8 +53,9 @@ PARAMS_PER_TICK = 40
 
 
 def i16(v: float) -> int:
-    """float -> int16 truncated toward zero, as the firmware converts."""
-    return max(-32768, min(32767, math.trunc(v)))
+    """float -> int16 truncated toward zero (int() truncates), saturated, as the firmware converts."""
+    n = int(v)
+    return 32767 if n > 32767 else -32768 if n < -32768 else n
 
 
 @dataclass

@@ -3,7 +3,8 @@
 `udpout:HOST:PORT` sends to HOST:PORT from an ephemeral port (and answers whoever talks back);
 `udpin:HOST:PORT` (or `udp:HOST:PORT`) binds there and sends to the last peer heard from. Faults:
 loss (both directions), latency + uniform jitter (order kept: no reordering), duplicates, and an
-outage window [t0, t1] in which nothing gets through.
+outage window [t0, t1] in which nothing gets through. Nothing else is lost: when the socket buffer is
+full (a burst after the host stalled the sim) the rest waits for the next tick.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class UdpLink:
         self.faults = faults
         self.rng = random.Random(int(rng.integers(2**63)))  # one draw per datagram: the fast generator
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self.peer: tuple[str, int] | None = None
         self.listening = mode == "in"
         try:
@@ -54,7 +55,7 @@ class UdpLink:
         self._out: collections.deque[tuple[float, bytes]] = collections.deque()
         self._in: collections.deque[tuple[float, bytes]] = collections.deque()
         self._last_out = self._last_in = 0.0
-        self.sent = self.dropped = 0
+        self.sent = self.dropped = 0  #: datagrams put on the wire / lost to the truth's faults
 
     def _blocked(self, t: float) -> bool:
         f = self.faults
@@ -80,16 +81,17 @@ class UdpLink:
     def flush(self, t: float) -> None:
         """Put on the wire every datagram due by simulated time t."""
         while self._out and self._out[0][0] <= t:
-            _, data = self._out.popleft()
             if self.peer is None:
+                self._out.popleft()
                 continue
             try:
-                self.sock.sendto(data, self.peer)
+                self.sock.sendto(self._out[0][1], self.peer)
                 self.sent += 1
             except BlockingIOError:
-                self.dropped += 1  # the kernel buffer is full: a real radio would drop too
+                return  # the socket buffer is full (a burst after the host stalled us): next tick
             except OSError:
                 pass  # nobody listening yet (ICMP port unreachable): UDP does not care
+            self._out.popleft()
 
     def wait(self, timeout: float) -> None:
         """Sleep on the host clock until a datagram arrives or timeout passes (pacing only)."""

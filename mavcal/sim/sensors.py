@@ -46,13 +46,18 @@ class PlateSampler:
         angles, rates = np.empty((n, 3)), np.empty((n, 3))
         for i, (joint, servo) in enumerate(zip(self.joints, self.servos, strict=True)):
             k = joint.direction * RAD_PER_STEP
-            start = servo._motion.start
+            motion = servo._motion
+            horn, horn_rate = servo.horn(ts[0])
+            if motion.end <= ts[0] and horn_rate == 0.0:  # at rest on its goal for the whole batch
+                angles[:, i] = self.plate.joint_angle(joint, horn)
+                rates[:, i] = 0.0
+                continue
             for row, t in enumerate(ts.tolist()):
                 horn, horn_rate = servo.horn(t)
                 angles[row, i] = self.plate.joint_angle(joint, horn)
                 # a batch looks up to one host tick into the past; a goal written meanwhile has
                 # replaced the servo's motion, whose first segment reports its speed before it starts
-                rates[row, i] = k * horn_rate if t >= start else 0.0
+                rates[row, i] = k * horn_rate if t >= motion.start else 0.0
         if not rates.any() and (angles == angles[0]).all():  # standing still: one pose for the batch
             key = tuple(angles[0])
             if self._still is None or self._still[0] != key:
