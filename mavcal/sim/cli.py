@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "and ready on stdout, one per line."
         ),
     )
-    p.add_argument("--truth", metavar="FILE", help="truth TOML (default: the drawn default truth)")
+    p.add_argument(
+        "--truth", metavar="FILE", help="truth TOML, schema in mavcal/sim/truth.py (default: the drawn default truth)"
+    )
     p.add_argument("--speedup", type=float, default=1.0, metavar="N", help="simulated seconds per host second")
     p.add_argument(
         "--mavlink",
