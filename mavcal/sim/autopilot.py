@@ -242,6 +242,8 @@ class Autopilot:
             a, g, m = self._sample("acc", 0), self._sample("gyr", 0), self._sample("mag", 0)
             if self.truth.fc.highres_mag_bug and self.fw.flavour == "ardupilot":
                 m = [v * 1e6 for v in m]  # get_field() (mG) * 1000 "to gauss"
+            if self.fw.flavour == "px4":  # PX4 subtracts its estimator's gyro bias (ours has no accel bias)
+                g = [v - b for v, b in zip(g, self.ahrs.bias, strict=True)]
             return mavlink.MAVLink_highres_imu_message(
                 usec, *a, *g, *m, 1013.25, 0.0, 0.0, self._temperature(0, t), 0x11FF, 0
             )
