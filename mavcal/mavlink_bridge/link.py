@@ -11,9 +11,15 @@ import contextlib
 import logging
 import queue
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable, Iterator
+
+try:
+    import fcntl
+except ImportError:  # not on Windows: host receive times are then taken by our thread
+    fcntl = None
 
 from mavcal.errors import LinkError
 from mavcal.mavlink_bridge._mav import GCS_COMPID, GCS_SYSID, mavutil
@@ -22,6 +28,7 @@ from mavcal.mavlink_bridge.connection import Endpoint
 log = logging.getLogger(__name__)
 
 GCS_HEARTBEAT_S = 1.0
+SIOCGSTAMPNS = 0x8907  #: Linux ioctl: kernel receive time of the socket's last datagram
 Listener = Callable[[object, float], None]  #: called as listener(msg, t_host) on the receiver thread
 
 
@@ -39,6 +46,8 @@ class Link:
         except (OSError, ValueError) as exc:
             raise LinkError(f"cannot open {endpoint.text}: {exc}") from exc
         _enlarge_receive_buffer(self.conn)
+        sock = getattr(self.conn, "port", None)
+        self._stamped = sock if isinstance(sock, socket.socket) and fcntl is not None else None
         self._send_lock = threading.Lock()
         self._subs_lock = threading.Lock()
         self._subs: dict[str, list[queue.Queue]] = {}
@@ -120,6 +129,7 @@ class Link:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 continue
+            now = self._arrival(now)
             self.messages += 1
             for listener in self._listeners:
                 try:
@@ -131,6 +141,21 @@ class Link:
                 with self._subs_lock:
                     for q in list(subs):
                         q.put((msg, now))
+
+    def _arrival(self, now: float) -> float:
+        """When the kernel received the datagram just read (UDP on Linux), on the monotonic clock.
+
+        Our own thread may get the packet milliseconds later on a busy machine; the kernel's stamp
+        does not wait for it, which is what the clock mapping needs.
+        """
+        if self._stamped is None:
+            return now
+        try:
+            sec, nsec = struct.unpack("qq", fcntl.ioctl(self._stamped, SIOCGSTAMPNS, bytes(16)))
+        except OSError:
+            return now
+        stamp = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+        return min(stamp, now)
 
     def _heartbeat(self, now: float) -> None:
         """A ground station's 1 Hz heartbeat: a vehicle listening on udpin learns our address from it."""

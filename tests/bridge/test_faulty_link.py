@@ -11,6 +11,9 @@ from mavcal.mavlink_bridge import connect
 from tests.bridge.conftest import SPEEDUP
 
 OFFSET, DRIFT_PPM, LATENCY, JITTER = 1234.5, 2000.0, 0.004, 0.004
+#: how well the rate can be checked: the bench sends late by its own varying step time (~1 ms on a
+#: loaded machine), which over a few host seconds is a few hundred ppm
+RATE_TOLERANCE = 600e-6
 
 
 def _wait(predicate, host_timeout: float) -> bool:
@@ -70,3 +73,19 @@ def test_a_reboot_mid_session_is_survived(own_bench):
         assert np.sum(np.diff(t_fc) < 0) == 1  # one reset of the FC clock
         assert rec.clock.rate == pytest.approx(SPEEDUP, rel=1e-2)  # mapped from after the reboot
         assert vehicle.params.get("INS_ACC_ID") > 0  # the parameter protocol works again
+
+
+def test_clock_map_at_a_higher_speedup(own_bench):
+    speedup = 5.0
+    bench = own_bench(
+        "ardupilot",
+        speedup=speedup,
+        link=f"jitter = {JITTER}\nclock_offset = {OFFSET}\nclock_drift_ppm = {-2 * DRIFT_PPM}\n",
+    )
+    with connect(bench.fc) as vehicle:
+        rec = vehicle.record({"HIGHRES_IMU": 50})
+        assert _wait(lambda: rec.count("acc") >= 1000, 20.0)  # 20 FC s, 4 host s
+        clock = rec.clock
+        assert clock.rate == pytest.approx(speedup * (1 - 2 * DRIFT_PPM * 1e-6), abs=speedup * RATE_TOLERANCE)
+        at_ready = float(clock.host_to_fc(bench.ready))
+        assert OFFSET - 0.05 <= at_ready <= OFFSET + clock.rate * (bench.ready - bench.launched) + 0.05
