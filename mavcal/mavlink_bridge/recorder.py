@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mavcal.errors import InputError
+from mavcal.errors import InputError, LinkError
 from mavcal.mavlink_bridge._mav import mavlink
 from mavcal.mavlink_bridge.clock import ClockMap, fit_clock
 from mavcal.mavlink_bridge.streams import IMU_MESSAGES, SampleStore
@@ -120,7 +120,7 @@ class Recorder:
         msg_id = getattr(mavlink(), f"MAVLINK_MSG_ID_{name}")
         try:
             result = vehicle.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, 0, 0, 0, 0, 0, timeout=1.5)
-        except Exception:  # noqa: BLE001 - no ack at all: try the legacy request below
+        except LinkError:  # no ack at all: try the legacy request below
             result = None
         if result is not None and result not in (3, 4):
             return _RESULTS.get(result, f"result {result}"), "SET_MESSAGE_INTERVAL"

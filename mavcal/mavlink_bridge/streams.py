@@ -25,7 +25,7 @@ _HIGHRES_MAG_BUG_GAUSS = 1e3
 
 
 def _highres(msg) -> tuple[int, float, tuple[float, ...], int]:
-    updated = msg.fields_updated
+    updated = msg.fields_updated or 0x1FF  # 0: a sender that does not fill the bitmap
     mag_scale = 1.0
     if abs(msg.xmag) + abs(msg.ymag) + abs(msg.zmag) > _HIGHRES_MAG_BUG_GAUSS:
         mag_scale = 1e-6
@@ -39,7 +39,12 @@ def _int16(msg, t_fc: float, instance: int) -> tuple[int, float, tuple[float, ..
     values = (msg.xacc * MG, msg.yacc * MG, msg.zacc * MG,
               msg.xgyro * MRAD_S, msg.ygyro * MRAD_S, msg.zgyro * MRAD_S,
               msg.xmag * MGAUSS, msg.ymag * MGAUSS, msg.zmag * MGAUSS)  # fmt: skip
-    return instance, t_fc, values, 7
+    # an accel or compass reading exactly (0, 0, 0) is not there (ArduPilot's SCALED_IMU3 with two
+    # IMUs) or not started (compass fields in the first seconds after boot). A gyro at rest does
+    # read (0, 0, 0) once truncated, so it goes with its IMU's accel.
+    imu = 3 if any(values[0:3]) else 0
+    valid = imu | (4 if any(values[6:9]) else 0)
+    return instance, t_fc, values, valid
 
 
 def decode_imu(msg) -> tuple[int, float, tuple[float, ...], int] | None:

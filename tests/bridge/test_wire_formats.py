@@ -157,6 +157,17 @@ def test_highres_is_preferred_and_its_microgauss_bug_undone():
     assert px4.series("acc").source == "SCALED_IMU"  # PX4's HIGHRES_IMU has the EKF biases taken out
 
 
+def test_an_all_zero_int16_triple_is_no_sample():
+    mav = _mav()
+    store = SampleStore()
+    store.add(_wire(mav, mav.scaled_imu3_encode(10, 0, 0, 0, 0, 0, 0, 120, -30, 400, 0)), 0.0)
+    assert store.count("acc", 2) == 0 and store.count("gyro", 2) == 0 and store.count("mag", 2) == 1
+    store.add(_wire(mav, mav.scaled_imu2_encode(10, 5, -3, -1000, 0, 0, 0, 0, 0, 0, 0)), 0.0)
+    assert store.count("gyro", 1) == 1 and store.count("mag", 1) == 0  # a gyro at rest truncates to 0
+    with pytest.raises(InputError, match="no acc samples for instance 2"):
+        store.series("acc", 2)
+
+
 def test_a_duplicated_packet_is_dropped_and_a_gap_counted():
     mav = _mav()
     store = SampleStore()
