@@ -166,45 +166,50 @@ class ParamClient(ParamInterface):
         return name, value
 
     def fetch_all(self, *, timeout: float = 60.0) -> dict[str, float]:
-        """Every parameter (PARAM_REQUEST_LIST, then the missing indices one by one)."""
+        """Every parameter: PARAM_REQUEST_LIST (repeated up to 4 times if nothing comes back within
+        5 s, as QGroundControl), then the indices still missing, ten at a time, by PARAM_REQUEST_READ."""
         link, (sysid, compid) = self._link, self._target
         by_index: dict[int, str] = {}
+        count: int | None = None
+        list_requests = 0
+        tries: dict[int, int] = {}
         deadline = time.monotonic() + timeout
         with link.subscribe("PARAM_VALUE") as q:
-            list_requests = 0
-            tries: dict[int, int] = {}
-            last_news = time.monotonic()
+            last_news = -math.inf
             while time.monotonic() < deadline:
-                if self.count is None and time.monotonic() - last_news >= (0 if list_requests == 0 else 5.0):
+                quiet = time.monotonic() - last_news
+                if count is None and quiet >= 5.0:
                     if list_requests >= 4:
                         break
                     link.send(link.mav.param_request_list_encode(sysid, compid))
                     list_requests += 1
                     last_news = time.monotonic()
-                got = wait_for(q, self._from_vehicle, min(deadline, time.monotonic() + 0.2))
-                if got is not None:
-                    msg = got[0]
-                    name, _ = self._store(msg)
-                    if msg.param_index < msg.param_count and not name.startswith("_HASH_CHECK"):
-                        self.count = msg.param_count
-                        if msg.param_index not in by_index:
-                            by_index[msg.param_index] = name
-                            last_news = time.monotonic()
-                if self.count is not None and len(by_index) >= self.count:
-                    return {by_index[i]: self._values[by_index[i]] for i in sorted(by_index)}
-                if self.count is not None and time.monotonic() - last_news >= self.timeout:
-                    missing = [i for i in range(self.count) if i not in by_index]
+                elif count is not None and quiet >= self.timeout:
+                    missing = [i for i in range(count) if i not in by_index]
                     if any(tries.get(i, 0) >= self.attempts for i in missing):
                         break
-                    for i in missing[:10]:  # as MAVProxy: ten at a time
+                    for i in missing[:10]:
                         tries[i] = tries.get(i, 0) + 1
                         link.send(link.mav.param_request_read_encode(sysid, compid, b"", i))
                     last_news = time.monotonic()
-        if self.count is None:
+                got = wait_for(q, self._from_vehicle, min(deadline, time.monotonic() + 0.2))
+                if got is None:
+                    continue
+                msg = got[0]
+                name, _ = self._store(msg)
+                if msg.param_index >= msg.param_count or name.startswith("_HASH_CHECK"):
+                    continue  # a set's echo (index 65535) or PX4's cache hash
+                count = self.count = msg.param_count
+                if msg.param_index not in by_index:
+                    by_index[msg.param_index] = name
+                    last_news = time.monotonic()
+                if len(by_index) >= count:
+                    return {by_index[i]: self._values[by_index[i]] for i in sorted(by_index)}
+        if count is None:
             raise LinkError(f"{link.endpoint.text}: no PARAM_VALUE after {list_requests} PARAM_REQUEST_LIST")
-        missing = [i for i in range(self.count) if i not in by_index]
+        missing = [i for i in range(count) if i not in by_index]
         raise LinkError(
-            f"{link.endpoint.text}: parameter list incomplete, {len(missing)} of {self.count} missing "
+            f"{link.endpoint.text}: parameter list incomplete, {len(missing)} of {count} missing "
             f"(indices {missing[:10]}{'...' if len(missing) > 10 else ''}) after retries"
         )
 

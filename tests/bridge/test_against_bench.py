@@ -146,6 +146,9 @@ def test_set_and_verify_float_and_integer_parameters(request, flavour, float_nam
         assert params.set(int_name, int_value) == int_value
         before = params.fetch_all()
         assert before[float_name] == float(np.float32(0.1234)) and before[int_name] == int_value
+        start = time.monotonic()
+        assert params.fetch_all() == before  # a second fetch asks for the list again
+        assert time.monotonic() - start < 2.0
         assert params.types[int_name] in (2, 4, 6) and params.types[float_name] == 9
     with connect(bench.fc) as fresh:  # read back by a new client: the vehicle stored the value right
         assert fresh.params.get(int_name) == int_value
