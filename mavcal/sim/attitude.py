@@ -4,7 +4,7 @@ It stands in for the EKF so that uploaded calibration parameters change ATTITUDE
 autopilot. Gravity and the horizontal field direction pull the gyro integration; an integral term
 learns the remaining gyro bias; ki = kp²/4 makes the loop critically damped (time constant
 2/kp s, no slow bias mode). The earth field reference is the truth's (the real FC gets it from
-its world magnetic model). Plain floats: it runs once per firmware loop, where numpy calls cost more
+its world magnetic model). Plain floats: it runs at 100 Hz on gyro averages, where numpy calls cost more
 than the arithmetic.
 """
 

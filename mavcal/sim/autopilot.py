@@ -50,6 +50,7 @@ MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
 RAW_SENSORS_STREAM = ("RAW_IMU", "SCALED_IMU2")  # STREAM_RAW_SENSORS (SCALED_IMU3 absent: two IMUs)
 EXTRA1_STREAM = ("ATTITUDE",)
 PARAMS_PER_TICK = 40
+AHRS_HZ = 100.0  #: the attitude estimator's rate
 
 
 def i16(v: float) -> int:
@@ -77,6 +78,7 @@ class Autopilot:
         self.imus = [ImuModel(imu, truth.earth.gravity, truth.fc.loop_hz, rng) for imu in truth.imu]
         self.compasses = [CompassModel(c, truth.earth.field_ned, rng) for c in truth.compass]
         self.ahrs = Mahony(truth.earth.field_ned)
+        self.ahrs_every = max(int(round(truth.fc.loop_hz / AHRS_HZ)), 1)  # samples per estimator step
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
@@ -105,6 +107,8 @@ class Autopilot:
         self.lpf_acc = [LowPass(acc_cut if ap else imu.lpf_hz, rate) for imu in self.truth.imu]
         self.lpf_gyr = [LowPass(gyr_cut if ap else imu.lpf_hz, rate) for imu in self.truth.imu]
         self.ahrs.reset()
+        self.delta_angle = [0.0, 0.0, 0.0]  # gyro integrated since the last estimator step
+        self.ahrs_count = 0
         self.gyro_cal = None
         if ap and self.fw.params["INS_GYR_CAL"] == 1:
             self.gyro_cal = BootGyroCal(len(self.imus), rate)
@@ -173,7 +177,7 @@ class Autopilot:
                 self.next_heartbeat = t
                 version = ".".join(str(v) for v in self.truth.fc.version(self.fw.default_firmware))
                 self._text(t, 6, f"{self.fw.vehicle_name} V{version} (mavcal sim)")
-            self.ahrs.update(a0[j], g0[j], m0[j], self.dt)
+            self._ahrs_sample(a0[j], g0[j], m0[j])
             self.latest = (batch, j, t)
             if t >= self.next_heartbeat:
                 self.next_heartbeat += 1.0
@@ -184,6 +188,20 @@ class Autopilot:
                     if s.next_due < t:
                         s.next_due = t + s.interval
                     self._send(t, self._message(s.name, t))
+
+    def _ahrs_sample(self, acc: list[float], gyro: list[float], mag: list[float]) -> None:
+        """Feed the estimator at AHRS_HZ with the gyro averaged over its step (EKF3 runs at 100 Hz on
+        delta angles too), the latest accel and mag."""
+        d = self.delta_angle
+        d[0] += gyro[0]
+        d[1] += gyro[1]
+        d[2] += gyro[2]
+        self.ahrs_count += 1
+        if self.ahrs_count == self.ahrs_every:
+            n = self.ahrs_count
+            self.ahrs.update(acc, (d[0] / n, d[1] / n, d[2] / n), mag, n * self.dt)
+            self.delta_angle = [0.0, 0.0, 0.0]
+            self.ahrs_count = 0
 
     # --- outgoing ---------------------------------------------------------------------------------
     def _send(self, t: float, msg) -> None:
