@@ -109,6 +109,17 @@ class ParamInterface:
     def types(self) -> dict[str, int]:
         raise NotImplementedError
 
+    def get_many(self, names: list[str], *, missing_ok: bool = False) -> dict[str, float]:
+        """Several parameters; LinkError for one that never answers unless ``missing_ok``."""
+        found: dict[str, float] = {}
+        for name in names:
+            try:
+                found[name] = self.get(name)
+            except LinkError:
+                if not missing_ok:
+                    raise
+        return found
+
     def set_many(self, values: dict[str, float]) -> None:
         """Set each in order; stop at the first failure, naming it and what was already set."""
         done: list[str] = []

@@ -185,7 +185,7 @@ def test_mavsdk_sets_and_verifies_what_pymavlink_reads_back(request, flavour, fl
     with connect(bench.fc, backend="mavsdk") as vehicle:
         params = vehicle.params
         assert isinstance(params, MavsdkParamClient)
-        original = {name: params.get(name) for name in (float_name, int_name)}
+        original = params.get_many([float_name, int_name])
         assert params.set(float_name, 0.1234) == float(np.float32(0.1234))
         assert params.set(int_name, 6) == 6
         every = params.fetch_all()
