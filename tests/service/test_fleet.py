@@ -90,7 +90,8 @@ def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
     cmd = [sys.executable, "-m", "mavcal.service.fleet_cli", "fleet", "run", str(manifest_path)]
 
     def run_batch(kill_during: str | None) -> tuple[int, list[str]]:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+        env = {**os.environ, "COLUMNS": "250"}  # the summary table on one line per vehicle
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
         lines: list[str] = []
         for line in proc.stdout:
             lines.append(line.rstrip())
