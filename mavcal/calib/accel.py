@@ -24,6 +24,7 @@ from mavcal.calib.uncertainty import (
     mad_outliers,
     observability_warnings,
     propagate,
+    require_spread,
 )
 from mavcal.conventions.frames import G0, r_be, specific_force
 from mavcal.errors import FitQualityError, InputError
@@ -39,6 +40,7 @@ def _arrays(poses: list[StaticPose], minimum: int) -> tuple[np.ndarray, np.ndarr
     means = np.array([p.mean for p in poses])
     if not np.all(np.isfinite(means)):
         raise InputError("accelerometer poses contain NaN or inf readings")
+    require_spread(means, "accelerometer fit")
     return means, np.array([p.cov for p in poses]), np.array([p.euler for p in poses])
 
 

@@ -15,7 +15,7 @@ from mavcal.calib.ellipsoid import ELLIPSOID_NAMES, algebraic_start, fit_ellipso
 from mavcal.calib.linear import floored
 from mavcal.calib.referenced import angles_from_field, fit_referenced, kb_from_theta
 from mavcal.calib.results import SensorFit
-from mavcal.calib.uncertainty import condition_number, kb_covariances, observability_warnings
+from mavcal.calib.uncertainty import condition_number, kb_covariances, observability_warnings, require_spread
 from mavcal.conventions.frames import r_be
 from mavcal.conventions.units import MGAUSS
 from mavcal.errors import FitQualityError, InputError
@@ -30,6 +30,7 @@ def _check(y: np.ndarray, euler: np.ndarray | None) -> None:
         raise InputError("magnetometer readings contain NaN or inf")
     if euler is not None and euler.shape != y.shape:
         raise InputError(f"magnetometer fit: {len(y)} readings but attitudes of shape {euler.shape}")
+    require_spread(y, "magnetometer fit")
 
 
 def _covs(cov: np.ndarray, n: int) -> np.ndarray:

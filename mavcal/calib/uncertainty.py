@@ -13,6 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mavcal.errors import FitQualityError
+
 #: Above this condition number (of the column-normalised Jacobian) a parameter is poorly observable.
 COND_WARN = 1e5
 
@@ -110,6 +112,21 @@ def observability_warnings(jac: np.ndarray, names: tuple[str, ...], what: str) -
         f"{what}: poorly observable with these poses (condition number {cond:.3g}); "
         f"unresolved: {', '.join(culprits) or 'several parameters'}"
     ]
+
+
+def require_spread(points: np.ndarray, what: str, min_ratio: float = 0.02) -> None:
+    """FitQualityError unless the readings spread in all three directions by at least ``min_ratio`` of
+    their typical magnitude (RMS along the weakest direction): a rig that did not move, or moved in a
+    plane only, leaves a scale or offset unobservable."""
+    pts = np.asarray(points, float)
+    s = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    scale = float(np.median(np.linalg.norm(pts, axis=1))) or 1.0
+    ratio = s[-1] / np.sqrt(len(pts)) / scale if len(pts) >= 4 else 0.0
+    if ratio < min_ratio:
+        raise FitQualityError(
+            f"{what}: the readings span too few directions (weakest spread {ratio:.1e} of the field); "
+            "did the rig move between poses, and about more than one axis?"
+        )
 
 
 def mad_outliers(scores: np.ndarray, k: float = 5.0, floor: float = 4.0) -> np.ndarray:

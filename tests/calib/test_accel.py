@@ -107,3 +107,14 @@ def test_to_dict_is_json_ready():
     fit = fit_accel_hybrid(sy.static_poses(truth, sy.pose_set("faces"), "acc", SIGMA, N, np.random.default_rng(0)))
     d = json.loads(json.dumps(fit.to_dict()))
     assert d["method"] == "hybrid" and len(d["K"]) == 3 and len(d["sigma_b"]) == 3
+
+
+@pytest.mark.parametrize("fit", [fit_accel_regression, fit_accel_hybrid])
+def test_a_rig_that_never_moved_or_moved_in_one_plane_is_refused(fit):
+    truth = sy.draw_truth(np.random.default_rng(5), "acc")
+    stuck = sy.static_poses(truth, np.tile([[0.1, 0.2, 0.3]], (8, 1)), "acc", SIGMA, N, np.random.default_rng(1))
+    with pytest.raises(FitQualityError, match="too few directions"):
+        fit(stuck)
+    rolls_only = np.column_stack([np.linspace(-np.pi, np.pi, 12, endpoint=False), np.zeros(12), np.zeros(12)])
+    with pytest.raises(FitQualityError, match="too few directions"):
+        fit(sy.static_poses(truth, rolls_only, "acc", SIGMA, N, np.random.default_rng(1)))

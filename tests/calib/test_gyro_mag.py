@@ -121,3 +121,10 @@ def test_mag_bad_input():
         fit_mag(np.ones((5, 3)), np.eye(3), np.zeros((5, 3)), intensity=0.5)
     with pytest.raises(InputError, match="attitudes of shape"):
         fit_mag(np.ones((20, 3)), np.eye(3), np.zeros((19, 3)), intensity=0.5)
+
+
+def test_mag_refuses_a_single_attitude():
+    truth = sy.draw_truth(np.random.default_rng(0), "mag")
+    y = np.tile(truth.apply(np.array([0.2, 0.1, 0.4])), (50, 1)) + np.random.default_rng(2).normal(size=(50, 3)) * 1e-3
+    with pytest.raises(FitQualityError, match="too few directions"):
+        fit_mag(y, np.eye(3) * 1e-6, np.zeros((50, 3)), intensity=0.5)
