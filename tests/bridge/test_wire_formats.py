@@ -221,6 +221,19 @@ def test_a_tlog_cut_short_by_a_crash_is_still_readable(tmp_path):
     writer.close()
 
 
+def test_replay_resynchronises_after_garbage_in_a_tlog(tmp_path):
+    mav = _mav()
+    path = tmp_path / "noisy.tlog"
+    writer = TlogWriter(path)
+    writer.write(_pack(mav, mav.heartbeat_encode(2, 3, 0, 0, 0)))
+    for k in range(10):
+        writer.write(_pack(mav, mav.raw_imu_encode(k * 5000, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0, 0)))
+        if k == 4:
+            writer._file.write(b"\x00garbage")  # what a flaky radio logger might leave
+    writer.close()
+    assert replay(path).count("acc") == 10
+
+
 def test_replay_of_a_missing_file_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         replay(tmp_path / "nope.tlog")
