@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from mavcal.calib import synthetic as sy
 from mavcal.calib.accel import fit_accel_hybrid, fit_accel_offset_scale, fit_accel_regression
+from mavcal.conventions.sensor_model import calibration_error
 from mavcal.errors import FitQualityError, InputError
 from tests.calib.conftest import assert_exact, z_scores
 
@@ -118,3 +119,15 @@ def test_a_rig_that_never_moved_or_moved_in_one_plane_is_refused(fit):
     rolls_only = np.column_stack([np.linspace(-np.pi, np.pi, 12, endpoint=False), np.zeros(12), np.zeros(12)])
     with pytest.raises(FitQualityError, match="too few directions"):
         fit(sy.static_poses(truth, rolls_only, "acc", SIGMA, N, np.random.default_rng(1)))
+
+
+def test_hybrid_keeps_encoder_errors_out_of_the_bias():
+    """anchors.md §0 items 6-7: with the rig's encoder errors the regression's bias suffers, the hybrid's not."""
+    b_hybrid, b_regression = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        truth = sy.draw_truth(rng, "acc")
+        poses = sy.static_poses(truth, sy.pose_set("faces_edges"), "acc", SIGMA, N, rng, sy.EncoderErrors.draw(rng))
+        b_hybrid.append(calibration_error(fit_accel_hybrid(poses).affine, truth)[1])
+        b_regression.append(calibration_error(fit_accel_regression(poses).affine, truth)[1])
+    assert np.median(b_hybrid) < 0.3 * np.median(b_regression)
