@@ -235,4 +235,4 @@ def test_udpout_to_a_listening_vehicle(tmp_path):
     with run_bench(speedup=SPEEDUP, extra=["--mavlink", f"udpin:127.0.0.1:{port}"], workdir=tmp_path) as bench:
         assert bench.mavlink == f"udpin:127.0.0.1:{port}"
         with connect(f"udpout:127.0.0.1:{port}", timeout=10) as vehicle:
-            assert vehicle.params.get("INS_ACC_ID") > 0
+            assert vehicle.command_long(31000) == 3  # it hears us and answers: UNSUPPORTED
