@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavcal.errors import LinkError
 from mavcal.mavlink_bridge import fit_clock
@@ -76,3 +78,21 @@ def test_too_little_data_is_a_clear_error():
         fit_clock(np.array([1.0]), np.array([1.0]))
     with pytest.raises(LinkError, match="clock mapping"):
         fit_clock(np.array([1.0, 1.0]), np.array([1.0, 2.0]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    offset=st.floats(-1e4, 1e4),
+    rate=st.floats(0.5, 20.0),
+    latency=st.floats(0.0, 0.05),
+    jitter=st.floats(0.0, 0.01),
+    seed=st.integers(0, 2**16),
+)
+def test_the_envelope_finds_the_zero_delay_line_whatever_the_clock(offset, rate, latency, jitter, seed):
+    """Law: delays >= latency, often near it, so the envelope sits on the latency line."""
+    rng = np.random.default_rng(seed)
+    sent = np.sort(rng.uniform(0.0, 10.0, 2000))
+    clock = fit_clock(offset + rate * sent, sent + latency + rng.uniform(0, jitter, len(sent)))
+    assert clock.rate == pytest.approx(rate, rel=jitter / 10.0 * 0.01 + 1e-9)
+    host = clock.fc_to_host(offset + rate * np.array([0.0, 5.0, 10.0]))
+    np.testing.assert_allclose(host, latency + np.array([0.0, 5.0, 10.0]), atol=jitter * 0.01 + 1e-7)
