@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 
 try:
     import fcntl
-except ImportError:  # not on Windows: host receive times are then taken by our thread
+except ImportError:  # Windows: host receive times are then taken by our thread
     fcntl = None
 
 from mavcal.errors import LinkError
@@ -47,7 +47,8 @@ class Link:
             raise LinkError(f"cannot open {endpoint.text}: {exc}") from exc
         _enlarge_receive_buffer(self.conn)
         sock = getattr(self.conn, "port", None)
-        self._stamped = sock if isinstance(sock, socket.socket) and fcntl is not None else None
+        udp = isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM
+        self._stamped = sock if udp and fcntl is not None else None
         self._send_lock = threading.Lock()
         self._subs_lock = threading.Lock()
         self._subs: dict[str, list[queue.Queue]] = {}
