@@ -82,7 +82,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=100_000)
     parser.add_argument("--skip-bench", action="store_true", help="only the decode figures")
-    parser.add_argument("--speedups", default="1,2,4,8")
+    parser.add_argument("--speedups", default="1,4,8,16")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tlog = Path(tmp) / "ingest.tlog"
