@@ -43,24 +43,29 @@ def test_connect_and_identify(request, flavour, firmware, encoding):
     assert ident.to_dict()["sysid"] == 1
 
 
-def test_autopilot_is_picked_among_other_senders_and_sysid_chooses(ap):
+def test_autopilot_is_picked_among_other_senders_and_sysid_chooses_the_vehicle(ap):
     stop = threading.Event()
 
     def others() -> None:  # a ground station and a gimbal on the same port, as on a real network
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=255, source_component=190)
         gimbal = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=1, source_component=154)
+        second = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=2, source_component=1)
         while not stop.is_set():
             gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
             gimbal.mav.heartbeat_send(26, 8, 0, 0, 0)  # MAV_TYPE_GIMBAL
+            second.mav.heartbeat_send(2, 3, 0, 0, 3)  # another vehicle: a quadrotor, ArduPilot
             time.sleep(0.02)
-        gcs.close()
-        gimbal.close()
+        for conn in (gcs, gimbal, second):
+            conn.close()
 
     thread = threading.Thread(target=others, daemon=True)
     thread.start()
     try:
-        with connect(ap.fc, timeout=10) as vehicle:
+        with connect(ap.fc, sysid=1, timeout=10) as vehicle:
             assert vehicle.target == (1, 1) and vehicle.autopilot == "ardupilot"
+            assert vehicle.command_long(31000) == 3  # and it is the bench that answers
+        with connect(ap.fc, sysid=2, timeout=10) as vehicle:
+            assert vehicle.target == (2, 1)
         with pytest.raises(LinkError, match=r"sysid 7 .*heard only .*255/190 type 6"):
             connect(ap.fc, sysid=7, timeout=1.0)
     finally:
