@@ -247,7 +247,8 @@ class Autopilot:
         if self.latest is None:
             return None
         t_fc = self.fc_time(t)
-        usec, ms = int(t_fc * 1e6), int(t_fc * 1e3)
+        usec = round(t_fc * 1e6)  # to the nearest µs: k * dt carries float dust
+        ms = int(usec // 1000)
         if name == "RAW_IMU":
             return mavlink.MAVLink_raw_imu_message(usec, *self._imu_fields(0, 0), 0, i16(self._temperature(0, t) * 100))
         if name == "SCALED_IMU":

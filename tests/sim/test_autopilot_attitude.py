@@ -54,3 +54,30 @@ def test_attitude_follows_a_commanded_30_deg_roll(tmp_path):
     assert np.degrees(euler_from_r_be(q.inv())) == pytest.approx(
         np.degrees([rolled.roll, rolled.pitch, rolled.yaw]), abs=0.3
     )
+
+
+def test_gyro_integrates_to_the_encoder_move(tmp_path):
+    """Noise-free, error-free gyro: the FC's HIGHRES_IMU rate summed over a profiled 30 deg roll equals
+    the servo's move (the 20 Hz low-pass keeps the integral)."""
+    with run_bench(truth=write_truth(tmp_path, Truth.ideal()), speedup=SPEEDUP) as bench:
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 200) == mavlink.MAV_RESULT_ACCEPTED
+        rig = RigDriver(bench.serial)
+        try:
+            rig._ok(rig.ph.write4ByteTxRx(rig.port, 3, 108, 50))  # Profile Acceleration
+            rig._ok(rig.ph.write4ByteTxRx(rig.port, 3, 112, 44))  # Profile Velocity: about 60 deg/s
+            drain(conn)
+            reached = rig.move(30.0, 0.0, 0.0)
+            time.sleep(0.5 / SPEEDUP)
+            msgs = []  # everything sent since the drain: before, during and after the move
+            while (msg := conn.recv_match(blocking=False)) is not None:
+                if msg.get_type() == "HIGHRES_IMU":
+                    msgs.append(msg)
+        finally:
+            rig.close()
+    times = np.array([m.time_usec for m in msgs])
+    assert np.all(np.diff(times) == 5000), np.unique(np.diff(times))  # every sample of the move is there
+    rates = np.array([m.xgyro for m in msgs])
+    assert rates.max() == pytest.approx(math.radians(60), rel=0.05)
+    assert rates[-1] == pytest.approx(0.0, abs=1e-6)  # at rest again
+    assert math.degrees(rates.sum() * 0.005) == pytest.approx(reached[0], abs=0.05)
