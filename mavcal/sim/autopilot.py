@@ -322,6 +322,7 @@ class Autopilot:
             self._send(t, mavlink.MAVLink_timesync_message(int(self.fc_time(t) * 1e9), msg.ts1))
 
     def _on_param_request_list(self, t: float, msg) -> None:
+        self.param_queue.clear()  # a new request restarts the list
         self.param_queue.extend(d.name for d in self.fw.params.defs)
 
     def _on_param_request_read(self, t: float, msg) -> None:
