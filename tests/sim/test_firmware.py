@@ -99,3 +99,11 @@ def test_truth_round_trips_and_the_ideal_truth_is_noise_free():
     field = ideal.earth.field_ned
     assert np.linalg.norm(field) == pytest.approx(0.4595)
     assert math.degrees(math.atan2(field[2], math.hypot(field[0], field[1]))) == pytest.approx(56.3)
+
+
+def test_px4_board_level_offsets_rotate_every_sensor_in_321_order():
+    fw = Px4(Truth.ideal(), None)
+    fw.handle_set("SENS_BOARD_X_OFF", f32(90.0), REAL32)  # a roll of the whole board by 90 deg
+    x = np.array([[0.0, 1.0, 0.0]])
+    for correct in (fw.correct_accel, fw.correct_gyro, fw.correct_mag):
+        assert correct(0, x)[0] == pytest.approx([0.0, 0.0, 1.0], abs=1e-12)  # Rx(90) @ y = z
