@@ -37,7 +37,7 @@ from sqlalchemy.orm import (
     sessionmaker,
 )
 
-from mavcal.errors import InputError
+from mavcal.errors import InputError, VerificationError
 
 PENDING, RUNNING, DONE, FAILED = "pending", "running", "done", "failed"
 
@@ -100,7 +100,7 @@ class Verification(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), unique=True)
     passed: Mapped[bool | None] = mapped_column(Boolean)
-    maneuvers: Mapped[list] = mapped_column(JSON, default=list)
+    details: Mapped[dict] = mapped_column(JSON, default=dict)  #: verification.json but "passed"
 
 
 class ParameterSet(Base):
@@ -231,10 +231,11 @@ class Store:
                 )
             verification = data.get("verification")
             if verification:
-                row.verification = Verification(
-                    passed=verification.get("passed"),
-                    maneuvers=jsonable(verification.get("maneuvers") or []),
-                )
+                passed = verification.get("passed")
+                if passed is None:  # the session raises VerificationError (exit 6) when the check fails
+                    passed = data.get("exit_code") != VerificationError.exit_code
+                details = {k: v for k, v in verification.items() if k != "passed"}
+                row.verification = Verification(passed=bool(passed), details=jsonable(details))
             for kind in ("backup", "params"):
                 values = {str(name): float(value) for name, value in (data.get(kind) or {}).items()}
                 row.parameters.append(ParameterSet(kind=kind, values=values))
@@ -422,9 +423,7 @@ def _session_dict(row: CalSession, *, full: bool) -> dict[str, Any]:
             },
         }
         out["verification"] = (
-            None
-            if row.verification is None
-            else {"passed": row.verification.passed, "maneuvers": row.verification.maneuvers}
+            None if row.verification is None else {"passed": row.verification.passed, **row.verification.details}
         )
         sets = {p.kind: p.values for p in row.parameters}
         out["params"] = sets.get("params", {})

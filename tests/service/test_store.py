@@ -135,3 +135,13 @@ def test_a_bad_store_url_is_an_input_error(url, why):
     with pytest.raises(InputError, match=why) as info:
         Store(url)
     assert "secret" not in str(info.value)
+
+
+def test_verification_without_a_passed_flag_reads_the_exit_code(store):
+    """The session reports maneuvers and summaries and raises VerificationError (exit 6) on a failed check."""
+    summary = {"after_worst": {"rms_deg": 0.7, "max_deg": 1.7}, "maneuvers": [{"name": "roll+15"}]}
+    good, bad = store.open_session(), store.open_session()
+    store.finish_session(good, {"ok": True, "exit_code": 0, "identity": {"uid": 9}, "verification": summary})
+    store.finish_session(bad, {"ok": False, "exit_code": 6, "identity": {"uid": 9}, "verification": summary})
+    assert store.session(good)["verification"] == {"passed": True, **summary}
+    assert store.session(bad)["verification_passed"] is False
