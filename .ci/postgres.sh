@@ -8,14 +8,14 @@
 # Idempotent: a second run finds the server up and only re-exports the URL (well under a second).
 # Settings: MAVCAL_PG_DIR (default /tmp/mavcal-pg), MAVCAL_PG_PORT (default 54329).
 
-_mavcal_pg() {
+_mavcal_pg() {  # runs in its own bash: its options never leak into the caller; prints only the URL
     set -euo pipefail
     local dir="${MAVCAL_PG_DIR:-/tmp/mavcal-pg}" port="${MAVCAL_PG_PORT:-54329}"
     local user=mavcal password=mavcal db=mavcal_test bin
 
     if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then
         export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq
+        apt-get update -qq >&2
         apt-get install -y -qq postgresql >/dev/null
     fi
     bin="$(dirname "$(ls -d /usr/lib/postgresql/*/bin/initdb | sort -V | tail -n 1)")"
@@ -32,20 +32,22 @@ _mavcal_pg() {
     fi
     local psql=("$bin/psql" -h 127.0.0.1 -p "$port" -U postgres -v ON_ERROR_STOP=1 -qAt)
     if [ "$("${psql[@]}" -c "SELECT 1 FROM pg_roles WHERE rolname='$user'")" != 1 ]; then
-        "${psql[@]}" -c "CREATE ROLE $user LOGIN PASSWORD '$password'"
+        "${psql[@]}" -c "CREATE ROLE $user LOGIN PASSWORD '$password'" >&2
     fi
     if [ "$("${psql[@]}" -c "SELECT 1 FROM pg_database WHERE datname='$db'")" != 1 ]; then
-        "${psql[@]}" -c "CREATE DATABASE $db OWNER $user"
+        "${psql[@]}" -c "CREATE DATABASE $db OWNER $user" >&2
     fi
-    export MAVCAL_TEST_PG_URL="postgresql+psycopg://$user:$password@127.0.0.1:$port/$db"
-    echo "MAVCAL_TEST_PG_URL=$MAVCAL_TEST_PG_URL"
+    echo "postgresql+psycopg://$user:$password@127.0.0.1:$port/$db"
 }
 
-# Run in a subshell-free way so the export reaches the caller, but keep its shell options untouched.
-_mavcal_pg_opts="$(set +o)"
-_mavcal_pg
-_mavcal_pg_rc=$?
-eval "$_mavcal_pg_opts"
-unset -f _mavcal_pg run_pg
-unset _mavcal_pg_opts
-(exit $_mavcal_pg_rc)
+# a separate bash so that errexit holds inside (an `if` would switch it off) and nothing leaks out
+if _mavcal_pg_url="$(bash -c "$(declare -f _mavcal_pg); _mavcal_pg")"; then
+    export MAVCAL_TEST_PG_URL="$_mavcal_pg_url"
+    echo "MAVCAL_TEST_PG_URL=$MAVCAL_TEST_PG_URL"
+    unset -f _mavcal_pg
+    unset _mavcal_pg_url
+else
+    echo ".ci/postgres.sh: could not start PostgreSQL" >&2
+    unset -f _mavcal_pg
+    return 1 2>/dev/null || exit 1
+fi
