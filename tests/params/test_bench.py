@@ -74,6 +74,11 @@ def _neutralised(vehicle, folder) -> dict[str, float]:
     return files.read(report.backup).values | {n: after for n, (_, after) in report.changed.items()}
 
 
+def _ekf_biased(flavour: str, sensor: str, source: str) -> bool:
+    """PX4's HIGHRES_IMU gyro has the estimator's bias subtracted (as on the real firmware): no chain holds it."""
+    return flavour == "px4" and sensor == "gyro" and source == "HIGHRES_IMU"
+
+
 def _chain(flavour, params, sensor, instance, source):
     """The stream's chain. The bench's HIGHRES_IMU carries PX4's calibrated mag with no EKF bias at rest,
     so there the firmware chain applies directly (stream_chain refuses PX4 HIGHRES_IMU on real vehicles)."""
@@ -93,6 +98,8 @@ def test_chains_reproduce_the_streams_and_inverting_equals_neutralising(bench, t
         reported = settled_means(rec)
     moved = 0
     for (sensor, i, source), y in reported.items():
+        if _ekf_biased(flavour, sensor, source):
+            continue
         tol = tolerance(sensor, source)
         chain = _chain(flavour, params, sensor, i, source)
         # the firmware's formula in code, applied to the neutral stream, gives the calibrated stream
@@ -102,7 +109,7 @@ def test_chains_reproduce_the_streams_and_inverting_equals_neutralising(bench, t
             back = raw_from_reported(flavour, params, sensor, i, y, source)
             assert np.abs(back - raw[(sensor, i, source)]).max() < tol, (sensor, i, source)
         moved += np.abs(y - raw[(sensor, i, source)]).max() > 20 * tol
-    assert moved >= 5  # the calibration changed most streams by far more than the tolerance
+    assert moved >= 4  # the calibration changed most streams by far more than the tolerance
 
 
 def test_out_of_range_value_is_refused_before_anything_is_sent(bench, tmp_path):
@@ -247,6 +254,8 @@ def test_projected_fit_uploads_and_the_vehicle_outputs_what_the_projection_predi
     losses = {(loss.sensor, loss.instance): loss for loss in projection.losses}
     assert "cross-axis" in losses[("acc", 0)].message  # the truth's accel 0 has cross-axis terms
     for (sensor, i, source), y in reported.items():
+        if _ekf_biased(flavour, sensor, source):
+            continue
         x = raw[(sensor, i, source)]
         if flavour == "px4" and sensor == "mag" and source != "HIGHRES_IMU":
             predicted = x  # PX4's SCALED_IMU mag stays raw
