@@ -47,7 +47,7 @@ def run(plan: str, speedup: float, out: Path, truth: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     cfg = config.RigConfig().with_port("bench")

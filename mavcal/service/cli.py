@@ -33,7 +33,7 @@ def _add_calibrate_options(p: argparse.ArgumentParser, *, demo: bool) -> None:
     bench = p.add_argument_group("virtual bench (with --sim / demo)")
     bench.add_argument("--truth", type=Path, help="the bench's truth file")
     bench.add_argument("--seed", type=int, help="draw the bench's sensor errors from this seed")
-    bench.add_argument("--speedup", type=float, default=10.0, help="bench clock speed-up (default 10)")
+    bench.add_argument("--speedup", type=float, default=5.0, help="bench clock speed-up (default 5)")
     bench.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot")
 
 
