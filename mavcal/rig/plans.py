@@ -189,8 +189,11 @@ def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
     """Section III as written: 6 static poses, 2 rotations of 2 s per axis (20 and 50 deg/s), the 10 deg sphere."""
     statics = [_deg(0, 0, 0), _deg(180, 0, 0), _deg(90, 0, 0), _deg(-90, 0, 0), _deg(0, 90, 0), _deg(0, -90, 0)]
     segs: list[Segment] = [StaticPose(e, hold_samples) for e in statics]
-    for axis in AXES:
-        segs += [StaticPose(LEVEL, hold_samples // 4), Rotation(axis, 20.0, 40.0), Rotation(axis, 50.0, -100.0)]
+    for axis in AXES:  # each rotation ends in a still pose: a turn back to the start would integrate to nothing
+        at = np.array(AXES) == axis
+        segs += [StaticPose(LEVEL, hold_samples // 4), Rotation(axis, 20.0, 40.0)]
+        segs += [StaticPose(_deg(*np.where(at, 40.0, 0.0)), hold_samples // 4), Rotation(axis, 50.0, -100.0)]
+        segs += [StaticPose(_deg(*np.where(at, -60.0, 0.0)), hold_samples // 4)]
     for k, pitch in enumerate(range(-90, 91, 10)):
         rolls = range(-180, 181, 10) if k % 2 == 0 else range(180, -181, -10)
         segs += [StaticPose(_deg(roll, pitch, 0), sphere_samples) for roll in rolls]
