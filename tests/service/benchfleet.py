@@ -17,7 +17,7 @@ import numpy as np
 from mavcal.service.simproc import run_bench
 
 #: bench clock speed-up; the sim must keep up with it (lower it on a loaded machine)
-SPEEDUP = float(os.environ.get("MAVCAL_TEST_SPEEDUP", "10"))
+SPEEDUP = float(os.environ.get("MAVCAL_TEST_SPEEDUP", "8"))
 
 
 def write_truth(folder: Path, seed: int) -> tuple[Path, dict]:
