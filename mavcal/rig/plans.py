@@ -203,7 +203,9 @@ def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
 
 def fast_plan(hold_samples: int = 200) -> Plan:
     """Ours: 14 static poses (faces and corners of a cube, yaw spread), whole-turn rotations about each body
-    axis at three rates in both directions, one slow continuous sweep for the magnetometer."""
+    axis at three rates in both directions, each ending still. The compass is fitted on the still poses
+    (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is interpolated
+    between servo polls) and cost 56 s of rig time."""
     corner = np.rad2deg(np.arctan(1 / np.sqrt(2)))  # pitch that puts gravity on a cube diagonal
     faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
     corners = [(r, s * corner) for r in (45, 135, -135, -45) for s in (1, -1)]
@@ -212,19 +214,13 @@ def fast_plan(hold_samples: int = 200) -> Plan:
         StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)
     ]
     short = max(1, hold_samples // 4)
-    rates = (30.0, 90.0, 60.0)
+    rates = (60.0, 180.0, 120.0)
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
         segs.append(StaticPose(start, short))
         for k, rate in enumerate(rates):  # a still pose after each turn: single-joint motions integrate exactly
             end = start if k % 2 == 1 else tuple(np.add(start, np.deg2rad(360.0) * (np.array(AXES) == axis)))
             segs += [Rotation(axis, rate, 360.0 * (-1) ** k), StaticPose(end, short)]
-    sweep = []
-    for k, pitch in enumerate((-60, -20, 20, 60)):
-        ends = (-180, 180) if k % 2 == 0 else (180, -180)
-        yaw = 90 * k - 180  # each pitch level at a new heading, so the field is seen from all sides
-        sweep += [_deg(ends[0], pitch, yaw), _deg(0, pitch, yaw + 45), _deg(ends[1], pitch, yaw + 90)]
-    segs.append(Sweep(tuple(sweep), 30.0))
     segs.append(StaticPose(LEVEL, short))
     return Plan("fast", tuple(segs))
 

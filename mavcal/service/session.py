@@ -326,7 +326,9 @@ class _Session:
         np.savez_compressed(self.bundle / "plot_data.npz", **plots)
         worst = verification["after_worst"]
         limits = self.thresholds["verify_rms_deg"], self.thresholds["verify_max_deg"]
-        if worst["rms_deg"] > limits[0] or worst["max_deg"] > limits[1]:
+        verification["passed"] = bool(worst["rms_deg"] <= limits[0] and worst["max_deg"] <= limits[1])
+        write_json(self.bundle / "verification.json", verification)
+        if not verification["passed"]:
             raise VerificationError(
                 f"attitude error after calibration {worst['rms_deg']:.2f} deg RMS / {worst['max_deg']:.2f} deg max "
                 f"exceeds {limits[0]} / {limits[1]} deg"

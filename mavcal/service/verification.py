@@ -88,7 +88,8 @@ def autopilot_errors(phase: Phase) -> dict:
 
 
 def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: dict, noise: dict):
-    """verification.json (per source and maneuver the error statistics; ``after_worst`` decides pass/fail)
+    """verification.json (per source and maneuver the error statistics; ``after_worst``, the worse of the
+    autopilot's ATTITUDE after the upload and mavcal's EKF with the full fit, decides pass/fail)
     and the EKF estimates behind it (for the report's plots)."""
     from mavcal.service.attitude_check import ekf_attitude
 
@@ -111,8 +112,13 @@ def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: d
             if k < len(s["maneuvers"]):
                 row[label] = s["maneuvers"][k]
         table.append(row)
-    worst = sources["ekf_after"]
+    # pass/fail: the vehicle's own attitude with what it now holds, and mavcal's EKF with the full fit
+    # (the EKF on the held-only data is reported, not judged: without innovation gating it can diverge
+    # on the gyro scale the autopilot cannot hold)
+    judged = [sources["autopilot_after"], sources["ekf_full_fit"]]
+    worst = {k: float(np.nanmax([s[k] for s in judged])) for k in ("rms_deg", "max_deg")}
     verification = {
+        "passed": None,  #: set by the session against its acceptance thresholds
         "maneuvers": table,
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
         "after_worst": {"rms_deg": worst["rms_deg"], "max_deg": worst["max_deg"]},

@@ -124,7 +124,7 @@ def test_named_plans_shape_and_limits():
     assert np.sum(np.abs(gravity).max(axis=1) > 0.3) >= 8  # not only the 6 axis-aligned poses
     rotations = [s for s in fast.segments if isinstance(s, pl.Rotation)]
     assert {abs(s.angle_deg) for s in rotations} == {360.0} and {np.sign(s.angle_deg) for s in rotations} == {1, -1}
-    assert sum(isinstance(s, pl.Sweep) for s in fast.segments) == 1
+    assert not any(isinstance(s, pl.Sweep) for s in fast.segments)  # the compass is fitted on still poses
     verify = pl.verify_plan()
     assert len(verify.segments) == 1 + 2 * 9 * 2
     paper = pl.paper_plan()
