@@ -318,7 +318,8 @@ class _Session:
         noise = noise_reports(calib, self.flavour, self.backup)
         self.result.calibration["noise"] = {k: r.to_dict() for k, r in noise.items()}
         write_json(self.bundle / "calibration.json", self.result.calibration)
-        verification, estimates = verify(fit, projection, before, after, self.flavour, self.backup, noise)
+        held = {**self.backup, **projection.values} if self.opts.upload else None
+        verification, estimates = verify(fit, before, after, self.flavour, self.backup, held, noise)
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
         plots = fit_plot_data(calib, fit, self.flavour, self.backup, noise)

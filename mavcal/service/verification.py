@@ -87,17 +87,20 @@ def autopilot_errors(phase: Phase) -> dict:
     return errors(np.asarray(t_host), np.asarray(euler), phase)
 
 
-def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: dict, noise: dict):
+def verify(fit, before: Phase, after: Phase, flavour: str, backup: dict, held: dict | None, noise: dict):
     """verification.json (per source and maneuver the error statistics; ``after_worst``, the worse of the
     autopilot's ATTITUDE after the upload and mavcal's EKF with the full fit, decides pass/fail)
-    and the EKF estimates behind it (for the report's plots)."""
+    and the EKF estimates behind it (for the report's plots). ``backup`` are the parameters during the
+    before phase, ``held`` those during the after phase (None when nothing was uploaded: then the vehicle
+    is unchanged and only the EKF with the full fit is judged)."""
+    uploaded = held is not None
+    held = held if uploaded else backup
     from mavcal.service.attitude_check import ekf_attitude
 
-    new_params = {**backup, **projection.values}
     estimates = {
         "ekf_before": ekf_attitude(before, None, flavour, backup, noise),
-        "ekf_after": ekf_attitude(after, None, flavour, new_params, noise),
-        "ekf_full_fit": ekf_attitude(after, fit, flavour, new_params, noise),
+        "ekf_after": ekf_attitude(after, None, flavour, held, noise),
+        "ekf_full_fit": ekf_attitude(after, fit, flavour, held, noise),
     }
     sources = {
         "autopilot_before": autopilot_errors(before),
@@ -115,7 +118,7 @@ def verify(fit, projection, before: Phase, after: Phase, flavour: str, backup: d
     # pass/fail: the vehicle's own attitude with what it now holds, and mavcal's EKF with the full fit
     # (the EKF on the held-only data is reported, not judged: without innovation gating it can diverge
     # on the gyro scale the autopilot cannot hold)
-    judged = [sources["autopilot_after"], sources["ekf_full_fit"]]
+    judged = [sources["ekf_full_fit"]] + ([sources["autopilot_after"]] if uploaded else [])
     worst = {k: float(np.nanmax([s[k] for s in judged])) for k in ("rms_deg", "max_deg")}
     verification = {
         "passed": None,  #: set by the session against its acceptance thresholds
