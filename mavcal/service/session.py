@@ -43,6 +43,8 @@ RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
 #: the autopilots' boot-time gyro calibrations: left on, they overwrite the uploaded gyro offsets at the
 #: next boot (and an upload that needs a reboot could never read its own offsets back)
 BOOT_GYRO_CAL = ("INS_GYR_CAL", "IMU_GYRO_CAL_EN")
+#: host seconds without a heartbeat after which the FC counts as gone (ArduPilot sends one a second)
+LINK_TIMEOUT_S = 3.5
 #: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
 DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
 
@@ -235,7 +237,14 @@ class _Session:
                 rest = {k: v for k, v in event.items() if k not in ("phase", "samples")}
                 self.emit(name, **rest, step=event.get("phase", ""), samples=rec.count("acc", 0))
 
-            log = rig.run(plan, fc_samples=lambda: rec.count("acc", 0), on_progress=on_progress)
+            def fc_samples() -> int:
+                if vehicle.heartbeat_age > LINK_TIMEOUT_S:
+                    raise LinkError(
+                        f"the FC on {self.opts.fc} stopped answering (no heartbeat for {vehicle.heartbeat_age:.1f} s)"
+                    )
+                return rec.count("acc", 0)
+
+            log = rig.run(plan, fc_samples=fc_samples, on_progress=on_progress)
             self.shortfalls[name] = [str(s) for s in rec.rate_report() if not s.ok]
         finally:
             rec.stop()
