@@ -255,6 +255,7 @@ class _Session:
         self.emit("fit")
         fit = fit_phase(phase, self.flavour, self.backup, self.opts)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
+        self.result.calibration["stream_shortfalls"] = self.shortfalls
         return fit
 
     def _project(self, fit):
@@ -280,15 +281,11 @@ class _Session:
         from mavcal.params import files
 
         (self.bundle / "params").mkdir(exist_ok=True)
-        merged = {**self.backup, **projection.values}
-        only = {n: merged[n] for n in projection.values}
-        for fmt, fname in (
-            ("mission_planner", "ardupilot.param"),
-            ("mavproxy", "ardupilot.parm"),
-            ("qgc", "px4.params"),
-            ("json", "params.json"),
-        ):
-            files.write(self.bundle / "params" / fname, only, fmt, types=self.types)
+        # Mission Planner and MAVProxy files for ArduPilot, QGroundControl's for PX4 (what `mavcal upload
+        # SESSION` reads), and JSON for scripts
+        names = ["ardupilot.param", "ardupilot.parm"] if self.flavour == "ardupilot" else ["px4.params"]
+        for name in [*names, "params.json"]:
+            files.write(self.bundle / "params" / name, projection.values, types=self.types)
         return projection
 
     def _upload(self, vehicle, projection) -> None:
