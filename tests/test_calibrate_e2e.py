@@ -53,11 +53,12 @@ def demo(tmp_path_factory) -> tuple[Path, dict, int]:
     return out, tomllib.loads(truth.read_text()), proc.returncode
 
 
-def test_demo_ends_with_a_verdict_and_a_complete_bundle(demo):
+def test_demo_passes_with_a_complete_bundle(demo):
     out, _, code = demo
     result = json.loads((out / "result.json").read_text())
     assert code == result["exit_code"]
-    assert code in (0, 5, 6), result["error"]  # success, fit quality or verification: never a crash
+    assert code == 0, result["error"]
+    assert result["verification"]["passed"]
     for name in ("manifest.json", "verify_before.tlog", "calibration.tlog", "rig_calibration.npz"):
         assert (out / name).exists(), name
     assert list((out / "params").glob("backup-*.params"))

@@ -201,7 +201,7 @@ def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
     return Plan("paper", tuple(segs))
 
 
-def fast_plan(hold_samples: int = 200) -> Plan:
+def fast_plan(hold_samples: int = 100) -> Plan:
     """Ours: 14 static poses (faces and corners of a cube, yaw spread), whole-turn rotations about each body
     axis at three rates in both directions, each ending still. The compass is fitted on the still poses
     (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is interpolated
@@ -213,8 +213,8 @@ def fast_plan(hold_samples: int = 200) -> Plan:
     segs: list[Segment] = [
         StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)
     ]
-    short = max(1, hold_samples // 4)
-    rates = (60.0, 180.0, 120.0)
+    short = 50  # enough still samples left after trimming the servos' settling and the low-pass lag
+    rates = (90.0, 180.0, 120.0)
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
         segs.append(StaticPose(start, short))

@@ -118,7 +118,7 @@ def test_named_plans_shape_and_limits():
             for t in targets:
                 assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9), name
     fast = pl.fast_plan()
-    statics = [s for s in fast.segments if isinstance(s, pl.StaticPose) and s.samples == 200]
+    statics = [s for s in fast.segments if isinstance(s, pl.StaticPose) and s.samples == 100]
     assert 12 <= len(statics) <= 24
     gravity = np.array([[np.sin(s.euler[1]), -np.sin(s.euler[0]) * np.cos(s.euler[1])] for s in statics])
     assert np.sum(np.abs(gravity).max(axis=1) > 0.3) >= 8  # not only the 6 axis-aligned poses
