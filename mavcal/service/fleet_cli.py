@@ -330,24 +330,3 @@ def cmd_serve(args: argparse.Namespace) -> int:
         )
     finally:
         store.close()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """This room's commands alone (`python -m mavcal.service.fleet_cli ...`), with mavcal's error boundary."""
-    from mavcal.errors import MavcalError, UserAbort
-
-    parser = argparse.ArgumentParser(prog="mavcal")
-    register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("mavcal: interrupted", file=sys.stderr)
-        return UserAbort.exit_code
-    except MavcalError as exc:
-        print(f"mavcal: {exc}", file=sys.stderr)
-        return exc.exit_code
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -249,7 +249,7 @@ def free_tcp_port() -> int:
 def test_serve_binds_localhost_and_prints_a_generated_token(tmp_path):
     port = free_tcp_port()
     env = {k: v for k, v in os.environ.items() if k != "MAVCAL_TOKEN"}
-    cmd = [sys.executable, "-m", "mavcal.service.fleet_cli", "serve", "--port", str(port)]
+    cmd = [sys.executable, "-m", "mavcal", "serve", "--port", str(port)]
     cmd += ["--store", f"sqlite:///{tmp_path / 'store.db'}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     try:
@@ -319,7 +319,7 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
 
 
 def test_serve_on_a_busy_port_says_so(tmp_path, capsys):
-    from mavcal.service.fleet_cli import main
+    from mavcal.cli import main
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

@@ -87,7 +87,7 @@ def test_a_batch_of_five_killed_midway_resumes_and_finishes(tmp_path):
     manifest_path.write_text(manifest_text({"rig-a": (port, link)}, vehicles, local_field(truths["quad-1"][1])))
     store = Store(load_manifest(manifest_path).batch.store)
     swapper = BoardSwapper(tmp_path, {"rig-a": (port, link)}, {v: p for v, (p, _) in truths.items()})
-    cmd = [sys.executable, "-m", "mavcal.service.fleet_cli", "fleet", "run", str(manifest_path)]
+    cmd = [sys.executable, "-m", "mavcal", "fleet", "run", str(manifest_path)]
 
     def run_batch(kill_during: str | None) -> tuple[int, list[str]]:
         env = {**os.environ, "COLUMNS": "250"}  # the summary table on one line per vehicle
@@ -146,7 +146,7 @@ def recorded_store(tmp_path: Path) -> tuple[str, int]:
 @pytest.fixture
 def fleet_cli(capsys, monkeypatch):
     """Run this room's commands in-process, as `mavcal` would; returns (exit code, stdout, stderr)."""
-    from mavcal.service.fleet_cli import main
+    from mavcal.cli import main
 
     monkeypatch.setenv("COLUMNS", "200")
 
