@@ -6,7 +6,8 @@ through the bridge's decoding path and the saved rig log), so a refit reproduces
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -15,11 +16,12 @@ from mavcal.calib.accel import fit_accel_hybrid
 from mavcal.calib.gyro import fit_gyro
 from mavcal.calib.mag import fit_mag
 from mavcal.calib.results import CalibrationFit, SensorFit
+from mavcal.calib.segments import StaticPose
 from mavcal.conventions.frames import G0
-from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import FitQualityError, MavcalError
 from mavcal.params.neutral import raw_from_reported
 from mavcal.samples import RigLog, Series
+from mavcal.service.phase import Phase
 
 MIN_STATIC_POSES = 9
 SINGLE_JOINT_TOL = np.deg2rad(0.5)
@@ -46,11 +48,23 @@ def with_rig_zero_uncertainty(fit: SensorFit, sigma: float) -> SensorFit:
 
 @dataclass
 class FitInput:
-    """A phase's data as the fits need it: raw series per (sensor, instance), the rig log, the clock map."""
+    """A phase's data as the fits, the noise report and the plots need it: raw series per (sensor, instance),
+    the rig log, the clock map, and each series' still poses (found once, on first use)."""
 
     series: dict[tuple[str, int], Series]
     rig: RigLog
-    fc_to_host: object
+    fc_to_host: Callable[[np.ndarray], np.ndarray]
+    _statics: dict[tuple[str, int], list[StaticPose]] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_phase(cls, phase: Phase, flavour: str, params: dict[str, float]) -> FitInput:
+        raw = {key: to_raw(s, flavour, params) for key, s in phase.series.items()}
+        return cls(raw, phase.rig, phase.fc_to_host)
+
+    def statics(self, key: tuple[str, int]) -> list[StaticPose]:
+        if key not in self._statics:
+            self._statics[key] = segments.find_statics(self.rig, self.series[key], self.fc_to_host)
+        return self._statics[key]
 
 
 def to_raw(series: Series, flavour: str, params: dict[str, float]) -> Series:
@@ -63,19 +77,16 @@ def to_raw(series: Series, flavour: str, params: dict[str, float]) -> Series:
 
 def fit_recording(
     data: FitInput,
-    flavour: str,
-    params: dict[str, float],
     *,
     gravity: float = G0,
     field_intensity: float | None = None,
     rig_zero_sigma: float = RIG_ZERO_SIGMA,
 ) -> CalibrationFit:
     """Fit every accelerometer, gyroscope and compass present in the recording."""
-    raw = {key: to_raw(s, flavour, params) for key, s in data.series.items()}
     fits: dict[tuple[str, int], SensorFit] = {}
     warnings: list[str] = []
     for sensor in ("acc", "gyro", "mag"):  # the gyro's triad is related to the accelerometer's fit
-        for (kind, inst), series in sorted(raw.items()):
+        for (kind, inst), series in sorted(data.series.items()):
             if kind != sensor or not np.any(series.xyz):
                 continue
             try:
@@ -111,15 +122,11 @@ def _single_joint(motion) -> bool:
     return int(np.sum(np.abs(motion.joint_delta) > SINGLE_JOINT_TOL)) == 1
 
 
-def _statics(data: FitInput, series: Series) -> list:
-    statics = segments.find_statics(data.rig, series, data.fc_to_host)
+def _statics(data: FitInput, series: Series) -> list[StaticPose]:
+    statics = data.statics((series.sensor, series.instance))
     if len(statics) < MIN_STATIC_POSES:
         raise FitQualityError(
             f"{series.sensor} {series.instance} ({series.source}): only {len(statics)} still poses found in the "
             f"recording, {MIN_STATIC_POSES} needed; check the link rate and the plan"
         )
     return statics
-
-
-def affines(fit: CalibrationFit) -> dict[tuple[str, int], Affine3]:
-    return {key: f.affine for key, f in fit.fits.items()}

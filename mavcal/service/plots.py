@@ -5,27 +5,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavcal.calib import segments
 from mavcal.calib.noise import NoiseReport, allan_noise
 from mavcal.conventions.frames import specific_force
-from mavcal.service.fitting import to_raw
+from mavcal.service.fitting import FitInput
 from mavcal.service.phase import Phase
 
 MAX_POINTS = 3000
 
 
-def noise_reports(phase: Phase, flavour: str, params: dict[str, float]) -> dict[str, NoiseReport]:
+def noise_reports(data: FitInput) -> dict[str, NoiseReport]:
     """Allan deviation of the primary sensors over the longest still pose of the phase (raw data)."""
     out = {}
     for sensor in ("acc", "gyro", "mag"):
-        series = phase.series.get((sensor, 0))
-        if series is None:
+        if (sensor, 0) not in data.series or not data.statics((sensor, 0)):
             continue
-        raw = to_raw(series, flavour, params)
-        statics = segments.find_statics(phase.rig, raw, phase.fc_to_host)
-        if not statics:
-            continue
-        longest = max(statics, key=lambda p: p.n)
+        raw = data.series[(sensor, 0)]
+        longest = max(data.statics((sensor, 0)), key=lambda p: p.n)
         sel = (raw.t_fc >= longest.t_fc[0]) & (raw.t_fc <= longest.t_fc[1])
         rate = 1.0 / float(np.median(np.diff(raw.t_fc[sel])))
         out[sensor] = allan_noise(raw.xyz[sel], rate, sensor=sensor, instance=0)
@@ -37,11 +32,11 @@ def _decimate(x: np.ndarray) -> np.ndarray:
     return x[::step]
 
 
-def fit_plot_data(phase: Phase, fit, flavour: str, params: dict[str, float], noise: dict[str, NoiseReport]) -> dict:
+def fit_plot_data(fit_input: FitInput, fit, noise: dict[str, NoiseReport]) -> dict:
     data: dict[str, np.ndarray] = {}
     for (sensor, inst), f in fit.fits.items():
-        raw = to_raw(phase.series[(sensor, inst)], flavour, params)
-        statics = segments.find_statics(phase.rig, raw, phase.fc_to_host)
+        raw = fit_input.series[(sensor, inst)]
+        statics = fit_input.statics((sensor, inst))
         if not statics:
             continue
         cal = f.affine.apply(np.array([p.mean for p in statics]))

@@ -34,6 +34,7 @@ from mavcal.errors import (
     VerificationError,
 )
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
+from mavcal.service.fitting import FitInput
 from mavcal.service.phase import Phase, load_phase
 
 Progress = Callable[[dict], None]
@@ -171,12 +172,13 @@ class _Session:
                 try:
                     before = self._record(vehicle, rig, verify, "verify_before")
                     calib = self._record(vehicle, rig, plan, "calibration")
-                    fit = self._fit(calib)
+                    data = FitInput.from_phase(calib, self.flavour, self.backup)
+                    fit = self._fit(calib, data)
                     projection = self._project(fit)
                     if self.opts.upload:
                         self._upload(vehicle, projection)
                     after = self._record(vehicle, rig, verify, "verify_after")
-                    self._verify(fit, projection, calib, before, after)
+                    self._verify(fit, projection, data, before, after)
                 except BaseException:
                     self._restore(vehicle)
                     raise
@@ -251,9 +253,9 @@ class _Session:
         save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
         return load_phase(self.bundle, name)
 
-    def _fit(self, phase: Phase):
+    def _fit(self, phase: Phase, data: FitInput):
         self.emit("fit")
-        fit = fit_phase(phase, self.flavour, self.backup, self.opts)
+        fit = fit_phase(data, self.opts)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
         self.result.calibration["stream_shortfalls"] = self.shortfalls
         return fit
@@ -316,19 +318,19 @@ class _Session:
                 f"{self.backup_path} --fc {self.opts.fc}"
             )
 
-    def _verify(self, fit, projection, calib: Phase, before: Phase, after: Phase) -> None:
+    def _verify(self, fit, projection, data: FitInput, before: Phase, after: Phase) -> None:
         from mavcal.service.plots import fit_plot_data, maneuver_plot_data, noise_reports
         from mavcal.service.verification import verify
 
         self.emit("verify")
-        noise = noise_reports(calib, self.flavour, self.backup)
+        noise = noise_reports(data)
         self.result.calibration["noise"] = {k: r.to_dict() for k, r in noise.items()}
         write_json(self.bundle / "calibration.json", self.result.calibration)
         held = {**self.backup, **projection.values} if self.opts.upload else None
         verification, estimates = verify(fit, before, after, self.flavour, self.backup, held, noise)
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
-        plots = fit_plot_data(calib, fit, self.flavour, self.backup, noise)
+        plots = fit_plot_data(data, fit, noise)
         plots |= maneuver_plot_data(before, after, estimates["ekf_before"], estimates["ekf_after"])
         np.savez_compressed(self.bundle / "plot_data.npz", **plots)
         worst = verification["after_worst"]
@@ -351,11 +353,10 @@ def _has_imu(rec) -> bool:
     return False
 
 
-def fit_phase(phase: Phase, flavour: str, params: dict[str, float], opts: CalibrateOptions):
-    from mavcal.service.fitting import FitInput, fit_recording
+def fit_phase(data: FitInput, opts: CalibrateOptions):
+    from mavcal.service.fitting import fit_recording
 
-    data = FitInput(phase.series, phase.rig, phase.fc_to_host)
-    return fit_recording(data, flavour, params, gravity=opts.gravity, field_intensity=opts.field_intensity)
+    return fit_recording(data, gravity=opts.gravity, field_intensity=opts.field_intensity)
 
 
 def calibration_json(fit, flavour: str, phase: Phase) -> dict:
@@ -377,7 +378,7 @@ def refit(session: Path) -> Path:
     backup = files.read(session / manifest["backup"]).values
     opts = CalibrateOptions(fc=manifest["fc"], **{k: manifest["options"][k] for k in ("gravity", "field_intensity")})
     phase = load_phase(session, "calibration")
-    fit = fit_phase(phase, manifest["identity"]["autopilot"], backup, opts)
+    fit = fit_phase(FitInput.from_phase(phase, manifest["identity"]["autopilot"], backup), opts)
     calibration = calibration_json(fit, manifest["identity"]["autopilot"], phase)
     old = read_json(session / "calibration.json") if (session / "calibration.json").exists() else {}
     for kept in ("projection", "upload"):
