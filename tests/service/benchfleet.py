@@ -46,8 +46,10 @@ class BoardSwapper:
     """The operator at the bench: mounting vehicle V on rig R = restarting that rig's bench with V's truth,
     on the same UDP port and the same serial link path (V's own --state-dir keeps its parameters)."""
 
-    def __init__(self, workdir: Path, rigs: dict[str, tuple[int, Path]], truths: dict[str, Path]) -> None:
-        self.workdir, self.rigs, self.truths = workdir, rigs, truths
+    def __init__(
+        self, workdir: Path, rigs: dict[str, tuple[int, Path]], truths: dict[str, Path], speedup: float = SPEEDUP
+    ) -> None:
+        self.workdir, self.rigs, self.truths, self.speedup = workdir, rigs, truths, speedup
         self.mounted: dict[str, str] = {}  #: rig -> vehicle
         self._benches: dict[str, contextlib.ExitStack] = {}
         self._lock = threading.Lock()
@@ -63,7 +65,7 @@ class BoardSwapper:
             stack.enter_context(
                 run_bench(
                     truth=self.truths[vehicle],
-                    speedup=SPEEDUP,
+                    speedup=self.speedup,
                     port=port,
                     serial_link=link,
                     workdir=self.workdir / "state" / vehicle,

@@ -26,7 +26,7 @@ from mavcal.service.manifest import load_manifest
 from mavcal.service.simproc import free_udp_port
 from mavcal.service.store import Store
 
-from .benchfleet import BoardSwapper, local_field, outside_3_sigma, truth_uid, write_truth
+from .benchfleet import SPEEDUP, BoardSwapper, local_field, outside_3_sigma, truth_uid, write_truth
 
 
 def manifest_text(rigs: dict[str, tuple[int, Path]], vehicles: list[tuple[str, int | None]], field: float) -> str:
@@ -62,7 +62,8 @@ def test_two_rigs_run_side_by_side(tmp_path):
     manifest_path.write_text(manifest_text(rigs, vehicles, local_field(truths["quad-a"][1])))
     manifest = load_manifest(manifest_path)
     store = Store(manifest.batch.store)
-    swapper = BoardSwapper(tmp_path, rigs, {v: p for v, (p, _) in truths.items()})
+    # two benches and two sessions at once: half the speed-up, or a 2-core machine falls behind and so do the fits
+    swapper = BoardSwapper(tmp_path, rigs, {v: p for v, (p, _) in truths.items()}, speedup=SPEEDUP / 2)
     try:
         outcomes = BatchRunner(manifest, store, operator=swapper).run()
     finally:
@@ -243,8 +244,6 @@ def test_detection_tells_the_board_just_calibrated_from_the_next(tmp_path):
     from mavcal.service.fleet import wait_for_fc
     from mavcal.service.simproc import run_bench
 
-    from .benchfleet import SPEEDUP
-
     truth_path, truth = write_truth(tmp_path, 51)
     uid, stop = truth_uid(truth), threading.Event()
     with run_bench(truth=truth_path, speedup=SPEEDUP, workdir=tmp_path / "state") as bench:
@@ -283,8 +282,6 @@ def test_resume_puts_back_the_backup_of_a_killed_session_on_the_same_board_only(
     from mavcal.params.upload import write_backup
     from mavcal.service.fleet import restore_interrupted
     from mavcal.service.simproc import run_bench
-
-    from .benchfleet import SPEEDUP
 
     truth_path, truth = write_truth(tmp_path, 52)
     uid, bundle = truth_uid(truth), tmp_path / "killed-session"
