@@ -34,6 +34,10 @@ ENUM_TOLERANCE = 1e-6
 EXACT_DEG = 1e-6
 #: Stand-in for an exactly zero ArduPilot accel offset, which fails the pre-arm check (m/s², §1.5).
 NONZERO_ACCEL_OFFSET = 1e-6
+#: Largest angle between two IMUs' fitted axes that one shared board rotation may hold (deg): the angle at
+#: which two accelerometers at 1 g differ by ArduPilot's "Accels inconsistent" limit, ARMING_ACCTHRESH
+#: 0.75 m/s² (autopilot_facts.md §6). Beyond it a stream, a driver orientation or the board is wrong.
+IMU_DISAGREEMENT_DEG = float(np.degrees(2 * np.arcsin(0.75 / (2 * G0))))
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,30 @@ def _mean_rotation(matrices: list[np.ndarray]) -> np.ndarray:
     return Rotation.from_matrix(np.stack(matrices)).mean().as_matrix()
 
 
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle of the rotation between two rotation matrices."""
+    return float(np.degrees(Rotation.from_matrix(a.T @ b).magnitude()))
+
+
+def _check_imus_agree(flavour: str, rotations: dict[Key, np.ndarray]) -> None:
+    """Refuse one shared board rotation for IMUs whose axes disagree by more than IMU_DISAGREEMENT_DEG,
+    naming the pair and the angle (the mean rotation would be wrong for every one of them, and for
+    each internal compass that shares it)."""
+    keys = sorted(rotations)
+    worst = max(
+        ((_angle_deg(rotations[a], rotations[b]), a, b) for n, a in enumerate(keys) for b in keys[n + 1 :]),
+        default=(0.0, None, None),
+    )
+    angle, a, b = worst
+    if angle > IMU_DISAGREEMENT_DEG:
+        raise ParamError(
+            f"{LABEL[a[0]]} {a[1] + 1} and {LABEL[b[0]]} {b[1] + 1} disagree in orientation by {angle:.1f} deg "
+            f"(at most {IMU_DISAGREEMENT_DEG:.1f} deg, ARMING_ACCTHRESH at 1 g): {firmware(flavour).NAME} applies one "
+            "board rotation to every IMU and internal compass, so no parameter set can hold both; check the "
+            "driver orientation of each IMU and which stream carries which IMU"
+        )
+
+
 def _refit_constant(k: Affine3, a_held: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Best c in ``a_held @ x + c`` over the envelope: x are the raw values the fit maps to the truth."""
     raw = k.inverse().apply(truth)
@@ -117,10 +145,17 @@ def _sym(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + m.T)
 
 
-def _positive_definite(s: np.ndarray, sensor: str, instance: int) -> None:
+def _compass_off_by(k: np.ndarray, r: np.ndarray, side: str) -> str:
+    """How far a compass's fitted axes are from the rotation the firmware applies to it, in words."""
+    angle = _angle_deg(scipy.linalg.polar(k, side=side)[0], r)
+    return f"its fitted axes are {angle:.1f} deg from the rotation applied to it"
+
+
+def _positive_definite(s: np.ndarray, sensor: str, instance: int, why: str) -> None:
     if np.linalg.eigvalsh(s).min() <= 0:
         raise ParamError(
-            f"{LABEL[sensor]} {instance + 1}: its soft-iron matrix is not positive definite under the chosen rotation"
+            f"{LABEL[sensor]} {instance + 1}: its soft-iron matrix is not positive definite under the chosen "
+            f"rotation ({why})"
         )
 
 
@@ -214,13 +249,16 @@ class _Builder:
             self.external_ardupilot_compass(i, scipy.linalg.polar(k.A, side="left")[0])
         r = ardupilot.compass_rotation(self.merged, i)
         s_m = _sym(k.A @ r.T)
-        _positive_definite(s_m, "mag", i)
+        why = _compass_off_by(k.A, r, "left")
+        _positive_definite(s_m, "mag", i, why)
         ofs = np.linalg.solve(s_m, _refit_constant(k, s_m @ r, truth))
         diag = np.diag(s_m)
         lo, hi = ardupilot.COMPASS_SCALE_RANGE
         scale = 0.0 if ((diag >= 0.8) & (diag <= 1.2)).all() else float(diag.mean())
         if scale and not lo <= scale <= hi:
-            raise ParamError(f"compass {i + 1}: its mean scale {scale:.3g} is outside COMPASS_SCALE's [{lo:.3f}, {hi}]")
+            raise ParamError(
+                f"compass {i + 1}: its mean scale {scale:.3g} is outside COMPASS_SCALE's [{lo:.3f}, {hi}] ({why})"
+            )
         m = s_m / (scale or 1.0)
         self.values.update(dict(zip(ardupilot.compass_offset_names(i), ofs / MGAUSS, strict=True)))
         self.values.update(dict(zip(ardupilot.compass_diagonal_names(i), np.diag(m), strict=True)))
@@ -232,7 +270,7 @@ class _Builder:
             self.external_px4("mag", i, scipy.linalg.polar(k.A)[0])
         r = px4.sensor_rotation(self.merged, "mag", i)
         s = _sym(r.T @ k.A)
-        _positive_definite(s, "mag", i)
+        _positive_definite(s, "mag", i, _compass_off_by(k.A, r, "right"))
         offset = -np.linalg.solve(r @ s, _refit_constant(k, r @ s, truth))
         self.values.update(dict(zip(px4.offset_names("mag", i), offset, strict=True)))
         self.values.update(dict(zip(px4.scale_names("mag", i), np.diag(s), strict=True)))
@@ -326,11 +364,12 @@ def project(
                 "positive scales can hold it: fix the driver orientation or the data frame upstream"
             )
     b = _Builder(flavour, current, allow_custom_rotation)
-    imu = [k.A for (s, _), k in sorted(fit.items()) if s == "acc"] or [
-        k.A for (s, _), k in sorted(fit.items()) if s == "gyro"
-    ]
+    imu = {key: scipy.linalg.polar(k.A)[0] for key, k in fit.items() if key[0] == "acc"} or {
+        key: scipy.linalg.polar(k.A)[0] for key, k in fit.items() if key[0] == "gyro"
+    }
     if imu:
-        b.board(_mean_rotation([scipy.linalg.polar(a)[0] for a in imu]))
+        _check_imus_agree(flavour, imu)
+        b.board(_mean_rotation([imu[key] for key in sorted(imu)]))
     for (sensor, i), k in sorted(fit.items()):
         truth, j = env.of(sensor), slot[(sensor, i)]
         if sensor == "acc":

@@ -120,15 +120,18 @@ def calibrate(
     except UserAbort as exc:
         result.error, result.exit_code = str(exc) or "interrupted", UserAbort.exit_code
         _write_result(bundle, result)
+        _write_calibration(bundle, result, emit.phase)
         raise
     except KeyboardInterrupt as exc:
         result.error, result.exit_code = "interrupted (Ctrl-C)", UserAbort.exit_code
         _write_result(bundle, result)
+        _write_calibration(bundle, result, emit.phase)
         raise UserAbort(result.error + _restored_note(result)) from exc
     except MavcalError as exc:
         result.error, result.exit_code = str(exc) + _restored_note(result), exc.exit_code
     _write_result(bundle, result)
-    if (bundle / "calibration.json").exists():
+    _write_calibration(bundle, result, emit.phase)
+    if (bundle / "manifest.json").exists():
         from mavcal.service.report import build_report
 
         build_report(bundle)
@@ -141,6 +144,14 @@ def _restored_note(result: SessionResult) -> str:
 
 def _write_result(bundle: Path, result: SessionResult) -> None:
     write_json(bundle / "result.json", result.verdict())
+
+
+def _write_calibration(bundle: Path, result: SessionResult, phase: str) -> None:
+    """calibration.json on every outcome: what was fitted and projected so far, and how the run ended
+    (``outcome``: exit code, the error in full, the phase it ended in)."""
+    calibration = {"autopilot": result.identity.get("autopilot"), "sensors": {}, **result.calibration}
+    calibration["outcome"] = {"exit_code": result.exit_code, "error": result.error, "phase": phase}
+    write_json(bundle / "calibration.json", calibration)
 
 
 class _Session:
@@ -258,6 +269,7 @@ class _Session:
         fit = fit_phase(data, self.opts)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
         self.result.calibration["stream_shortfalls"] = self.shortfalls
+        write_json(self.bundle / "calibration.json", self.result.calibration)
         return fit
 
     def _project(self, fit):
@@ -265,10 +277,15 @@ class _Session:
         from mavcal.params.validate import validate
 
         self.emit("project")
-        projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
-        keep = {n: 0.0 for n in BOOT_GYRO_CAL if n in self.backup and ("gyro", 0) in fit.fits}
-        projection = replace(projection, values={**projection.values, **keep})
-        validate(self.flavour, projection.values, self.backup)
+        try:
+            projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
+            keep = {n: 0.0 for n in BOOT_GYRO_CAL if n in self.backup and ("gyro", 0) in fit.fits}
+            projection = replace(projection, values={**projection.values, **keep})
+            validate(self.flavour, projection.values, self.backup)
+        except MavcalError as exc:
+            self.result.calibration["projection"] = {"error": str(exc)}
+            write_json(self.bundle / "calibration.json", self.result.calibration)
+            raise
         self.result.params = projection.values
         self.result.calibration["projection"] = {
             "values": projection.values,

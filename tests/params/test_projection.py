@@ -166,3 +166,21 @@ def test_offsets_are_refitted_on_the_envelope_as_least_squares_under_the_held_ma
     # and a flight envelope (tilts up to 35 deg) predicts less error than every orientation
     tilted = project("px4", {("acc", 0): fit}, px4_params, envelope=env).losses[0].worst_deg
     assert tilted < project("px4", {("acc", 0): fit}, px4_params).losses[0].worst_deg
+
+
+def test_imus_that_disagree_beyond_the_accel_consistency_limit_are_refused_naming_the_angle(ap_params):
+    """One board rotation for IMUs 118.6 deg apart would be 59 deg wrong for both (and for an internal
+    compass on it): the message names the pair and the angle, not a consequence further down."""
+    fit = {
+        ("acc", 0): Affine3(np.eye(3), [0.1, 0, 0]),
+        ("acc", 1): Affine3(_rot(118.6, 0, 0), [0.1, 0, 0]),
+        ("mag", 1): Affine3(np.eye(3), [0.05, 0, 0]),
+    }
+    with pytest.raises(ParamError, match=r"accelerometer 1 and accelerometer 2 disagree in orientation by 118.6 deg"):
+        project("ardupilot", fit, ap_params | {"COMPASS_EXTERN2": 0.0})
+
+
+def test_a_compass_far_from_its_rotation_says_how_far(ap_params):
+    fit = {("acc", 0): Affine3(np.eye(3), [0.1, 0, 0]), ("mag", 0): Affine3(_rot(0, 0, 70.0), [0.05, 0, 0])}
+    with pytest.raises(ParamError, match=r"compass 1: .*its fitted axes are 70.0 deg from the rotation applied to it"):
+        project("ardupilot", fit, ap_params)
