@@ -24,6 +24,8 @@ from mavcal.samples import RigLog, Series
 from mavcal.service.phase import Phase
 
 MIN_STATIC_POSES = 9
+#: still samples a pose needs: a 1 s hold leaves 8 fresh readings of a 10 Hz compass after the trims
+MIN_POSE_SAMPLES = {"acc": 10, "gyro": 10, "mag": 5}
 SINGLE_JOINT_TOL = np.deg2rad(0.5)
 #: 1-sigma of the rig's zeros and axes (rad): a horn set by hand is good to a few encoder steps
 RIG_ZERO_SIGMA = np.deg2rad(0.35)
@@ -63,7 +65,9 @@ class FitInput:
 
     def statics(self, key: tuple[str, int]) -> list[StaticPose]:
         if key not in self._statics:
-            self._statics[key] = segments.find_statics(self.rig, self.series[key], self.fc_to_host)
+            self._statics[key] = segments.find_statics(
+                self.rig, self.series[key], self.fc_to_host, min_samples=MIN_POSE_SAMPLES[key[0]]
+            )
         return self._statics[key]
 
 

@@ -2,16 +2,19 @@
 
 The FC data come from the phase's .tlog through the bridge's replay (the same decoding path as live),
 the rig log from its .npz, both on the host's wall clock; so the session and `mavcal fit` see the same data.
+Compass series keep only the readings the firmware actually took, at the time it took them
+(mavcal.calib.compass_timing): the fit and every attitude check see the compass as it was sampled.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from mavcal.calib.compass_timing import CompassTiming, fresh_compass
 from mavcal.conventions.frames import body_rates
 from mavcal.errors import InputError
 from mavcal.samples import RigLog, Series
@@ -28,6 +31,7 @@ class Phase:
     fc_to_host: Callable[[np.ndarray], np.ndarray]
     rig: RigLog
     lost: dict[str, int]
+    compass: dict[int, CompassTiming] = field(default_factory=dict)  #: how the firmware sampled each compass
 
 
 def load_phase(bundle: Path, name: str) -> Phase:
@@ -44,11 +48,16 @@ def load_phase(bundle: Path, name: str) -> Phase:
                 series[(sensor, instance)] = rep.series(sensor, instance)
     if ("acc", 0) not in series:
         raise InputError(f"{tlog}: no primary accelerometer data")
+    compass = {}
+    for (sensor, instance), s in list(series.items()):
+        if sensor == "mag":
+            gyro = series.get(("gyro", instance), series.get(("gyro", 0)))
+            series[(sensor, instance)], compass[instance] = fresh_compass(s, gyro)
     rig = rig_on_fc_clock(load_rig_log(rig_path), series[("acc", 0)])
     if ("gyro", 0) in series:
         rig = refine_by_rates(rig, series[("gyro", 0)])
     t_fc, _, euler = rep.attitude()
-    return Phase(name, series, (t_fc, t_fc, euler), _identity, rig, rep.lost())
+    return Phase(name, series, (t_fc, t_fc, euler), _identity, rig, rep.lost(), compass)
 
 
 def _identity(t: np.ndarray) -> np.ndarray:

@@ -382,6 +382,8 @@ def calibration_json(fit, flavour: str, phase: Phase) -> dict:
     for (sensor, inst), f in sorted(fit.fits.items()):
         d = f.to_dict()
         d["source"] = phase.series[(sensor, inst)].source
+        if sensor == "mag" and inst in phase.compass:
+            d["sampling"] = phase.compass[inst].to_dict()  # the firmware's read period and latency
         sensors[f"{sensor}{inst}"] = d
     return {"autopilot": flavour, "sensors": sensors, "warnings": list(fit.warnings)}
 
