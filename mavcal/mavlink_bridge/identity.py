@@ -5,15 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from mavcal.mavlink_bridge._mav import mavlink
+from mavcal.params.autopilot import autopilot
 
-#: parameters that hold the device ids of the IMUs (accel) and compasses, per autopilot
-DEVICE_ID_PARAMS = {
-    "ardupilot": (
-        ["INS_ACC_ID", "INS_ACC2_ID", "INS_ACC3_ID"],
-        ["COMPASS_DEV_ID", "COMPASS_DEV_ID2", "COMPASS_DEV_ID3"],
-    ),
-    "px4": ([f"CAL_ACC{i}_ID" for i in range(4)], [f"CAL_MAG{i}_ID" for i in range(4)]),
-}
 _FIRMWARE_TYPES = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc", 255: ""}
 
 
@@ -33,6 +26,12 @@ class Identity:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def device_id_params(name: str) -> tuple[list[str], list[str]]:
+    """The parameters that hold the device ids of the IMUs (accel) and compasses, in instance order."""
+    ap = autopilot(name)
+    return tuple([ap.id_name(sensor, i) for i in range(ap.max_instances)] for sensor in ("acc", "mag"))
 
 
 def autopilot_name(heartbeat) -> str:

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from mavcal.conventions.units import INT16_QUANTUM, MG, MGAUSS, MRAD_S, MS, US
 from mavcal.errors import InputError
+from mavcal.params.autopilot import autopilot
 from mavcal.samples import Series
 
 SENSORS = ("acc", "gyro", "mag")
@@ -79,8 +80,8 @@ class _Table:
 class SampleStore:
     """Samples per (message type, instance): columns t_fc, t_host, 9 sensor values, valid bits.
 
-    ``prefer`` orders the sources tried for a sensor; PX4's HIGHRES_IMU has the EKF's bias estimates
-    subtracted (autopilot_facts.md §4.4), so PX4 prefers SCALED_IMU.
+    The sources tried for a sensor follow the autopilot's ``imu_sources``; PX4's HIGHRES_IMU has the EKF's
+    bias estimates subtracted (autopilot_facts.md §4.4), so PX4 prefers SCALED_IMU.
     """
 
     def __init__(self, autopilot: str = "ardupilot") -> None:
@@ -145,9 +146,7 @@ class SampleStore:
     def sources(self, sensor: str, instance: int) -> list[str]:
         """Message types that carried this sensor instance, most preferred first."""
         bit = _sensor_bit(sensor)
-        order = list(IMU_MESSAGES)
-        if self.autopilot == "px4":
-            order = order[1:] + order[:1]
+        order = autopilot(self.autopilot).imu_sources
         with self._lock:
             return [m for m in order if self._counts.get((m, instance), [0, 0, 0])[bit] > 0]
 

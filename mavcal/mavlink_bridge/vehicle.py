@@ -15,10 +15,10 @@ from mavcal.errors import InputError, LinkError
 from mavcal.mavlink_bridge._mav import mavlink
 from mavcal.mavlink_bridge.connection import parse_connection
 from mavcal.mavlink_bridge.identity import (
-    DEVICE_ID_PARAMS,
     Identity,
     autopilot_name,
     board_string,
+    device_id_params,
     firmware_string,
     uid_of,
     vehicle_type_name,
@@ -26,6 +26,7 @@ from mavcal.mavlink_bridge.identity import (
 from mavcal.mavlink_bridge.link import Link, wait_for
 from mavcal.mavlink_bridge.params import ParamClient, ParamInterface, encoding_from_capabilities
 from mavcal.mavlink_bridge.recorder import Recorder
+from mavcal.params.autopilot import autopilot
 
 MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -164,7 +165,7 @@ class Vehicle:
         if version is not None:
             encoding = encoding_from_capabilities(capabilities)
         else:
-            encoding = "bytewise" if self.autopilot == "px4" else "c_cast"
+            encoding = autopilot(self.autopilot).param_encoding
         imus, compasses = self._device_ids(encoding)
         return Identity(
             autopilot=self.autopilot,
@@ -194,7 +195,7 @@ class Vehicle:
         return None
 
     def _device_ids(self, encoding: str) -> tuple[list[int], list[int]]:
-        acc_names, mag_names = DEVICE_ID_PARAMS[self.autopilot]
+        acc_names, mag_names = device_id_params(self.autopilot)
         reader = ParamClient(self.link, self.target, lambda: encoding, attempts=3, timeout=0.25)
         found = reader.get_many(acc_names + mag_names, missing_ok=True)  # older firmware lacks some
         self.params.remember(reader)

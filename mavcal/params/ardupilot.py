@@ -11,13 +11,18 @@ Instance numbers are 0-based storage indices (COMPASS_OFS2 is compass 1).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import scipy.linalg
 
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.conventions.units import MGAUSS
-from mavcal.errors import InputError
-from mavcal.params.rotations import ARDUPILOT_ENUM, enum_matrix, euler_deg_matrix
-from mavcal.params.values import Params, need, vector
+from mavcal.errors import InputError, ParamError
+from mavcal.params.hold import ENUM_TOLERANCE, Draft, compass_off_by, positive_definite, refit_constant, sym
+from mavcal.params.rotations import ARDUPILOT_ENUM, enum_matrix, euler_deg_matrix, matrix_euler_deg, nearest_enum
+from mavcal.params.rules import Rule, between, one_of
+from mavcal.params.values import Params, f32, need, vector
 
 NAME = "ArduPilot"
 SENSORS = ("acc", "gyro", "mag")
@@ -28,6 +33,8 @@ COMPASS_SCALE_RANGE = (1 / 1.5, 1.5)
 
 #: Parameters that act only after a reboot (autopilot_facts.md §1.2, §1.4, §1.7, §2.5).
 REBOOT_PREFIXES = ("INS_TCAL", "CUST_ROT", "COMPASS_PRIO", "COMPASS_ENABLE")
+#: Stand-in for an exactly zero accel offset, which fails the pre-arm check (m/s², §1.5).
+NONZERO_ACCEL_OFFSET = 1e-6
 
 
 def _sfx(instance: int) -> str:
@@ -91,6 +98,25 @@ def compass_dev_id_name(i: int) -> str:
     return f"COMPASS_DEV_ID{_sfx(i)}"
 
 
+def offset_names(sensor: str, i: int) -> list[str]:
+    return {"acc": accel_offset_names, "gyro": gyro_offset_names, "mag": compass_offset_names}[_known(sensor)](i)
+
+
+def scale_names(sensor: str, i: int) -> list[str]:
+    """Accel scales and the compass diagonal; the gyro has none."""
+    return {"acc": accel_scale_names, "gyro": lambda i: [], "mag": compass_diagonal_names}[_known(sensor)](i)
+
+
+def id_name(sensor: str, i: int) -> str:
+    return {"acc": accel_id_name, "gyro": gyro_id_name, "mag": compass_dev_id_name}[_known(sensor)](i)
+
+
+def _known(sensor: str) -> str:
+    if sensor not in SENSORS:
+        raise InputError(f"unknown sensor {sensor!r} (acc, gyro, mag)")
+    return sensor
+
+
 def custom_rotation_names(n: int) -> list[str]:
     return [f"CUST_ROT{n}_{a}" for a in ("ROLL", "PITCH", "YAW")]
 
@@ -120,17 +146,11 @@ def needs_reboot(name: str) -> bool:
 
 def instances(params: Params, sensor: str) -> list[int]:
     """The instances the vehicle has: their parameters exist and their device id, if listed, is set."""
-    found = []
-    for i in range(MAX_INSTANCES):
-        if sensor == "acc":
-            names, id_name = accel_offset_names(i), accel_id_name(i)
-        elif sensor == "gyro":
-            names, id_name = gyro_offset_names(i), gyro_id_name(i)
-        else:
-            names, id_name = compass_offset_names(i), compass_dev_id_name(i)
-        if all(n in params for n in names) and params.get(id_name, 1) != 0:
-            found.append(i)
-    return found
+    return [
+        i
+        for i in range(MAX_INSTANCES)
+        if all(n in params for n in offset_names(sensor, i)) and params.get(id_name(sensor, i), 1) != 0
+    ]
 
 
 def rotation(params: Params, code: float, what: str) -> np.ndarray:
@@ -217,3 +237,170 @@ def neutral(params: Params) -> dict[str, float]:
         if name in params:
             values[name] = 0.0
     return values
+
+
+_ROTATIONS = set(ARDUPILOT_ENUM) | set(CUSTOM_ROTATIONS)
+RULES: list[Rule] = [
+    (r"INS_ACC\d?SCAL_[XYZ]", between(0.8, 1.2), "0.8..1.2 (documented range; onboard cal accepts the same)"),
+    (r"INS_ACC\d?OFFS_[XYZ]", between(-3.5, 3.5), "-3.5..3.5 m/s² (documented range)"),
+    (r"INS_GYR\d?OFFS_[XYZ]", between(-math.radians(90), math.radians(90)), "|offset| <= 90 deg/s (sanity)"),
+    (r"AHRS_ORIENTATION|COMPASS_ORIENT\d?", lambda v: v in _ROTATIONS, "0..43, 101 or 102 (100 is invalid)"),
+    (r"CUST_ROT\d_(ROLL|PITCH|YAW)", between(-180, 180), "-180..180 deg"),
+    (r"CUST_ROT_ENABLE", one_of(0, 1), "0 or 1"),
+    (r"COMPASS_SCALE\d?", lambda v: v == 0 or COMPASS_SCALE_RANGE[0] <= v <= 1.5, "0 or 0.667..1.5"),
+    (r"COMPASS_DIA\d?_[XYZ]", lambda v: v == 0 or 0.2 < v < 5.0, "0 (matrix off) or 0.2..5.0 (onboard cal limit)"),
+    (r"COMPASS_ODI\d?_[XYZ]", between(-1.0, 1.0), "-1..1 (onboard cal limit)"),
+    (r"COMPASS_MOTCT", one_of(0, 1, 2), "0, 1 or 2"),
+    (r"INS_TCAL\d_ENABLE", one_of(0, 1, 2), "0, 1 or 2"),
+    (r"INS_GYR_CAL", one_of(0, 1), "0 or 1"),
+]
+
+
+def prearm_problems(merged: Params, values: Params) -> list[str]:
+    """The pre-arm checks that new values would fail: all-zero accel or compass offsets, too long an offset."""
+    found = []
+    for i in instances(merged, "acc"):
+        names = accel_offset_names(i)
+        if any(n in values for n in names) and not any(f32(merged[n]) for n in names):
+            found.append(f"{'/'.join(names)} are all exactly 0: the pre-arm check '3D Accel calibration needed' fails")
+    limit = merged.get("COMPASS_OFFS_MAX", 1800.0)
+    for i in instances(merged, "mag"):
+        names = compass_offset_names(i)
+        if any(n in values for n in names):
+            length = float(np.linalg.norm([merged[n] for n in names]))
+            if length > limit:
+                found.append(f"{'/'.join(names)} has length {length:.1f} mGauss, above COMPASS_OFFS_MAX={limit:g}")
+            if length == 0:
+                found.append(f"{'/'.join(names)} are all exactly 0: the pre-arm check 'Compass not calibrated' fails")
+    return found
+
+
+def save_commands(changed: list[str]) -> list[tuple[str, tuple[float, ...], str]]:
+    """Force-save accel and compass calibration so the pre-arm checks accept the new values without an
+    onboard calibration (MAV_CMD_PREFLIGHT_CALIBRATION param5=76 / param2=76, §3.5)."""
+    saves = (
+        ("accel", "INS_ACC", (0, 0, 0, 0, 76, 0, 0), "param5"),
+        ("compass", "COMPASS_", (0, 76, 0, 0, 0, 0, 0), "param2"),
+    )
+    return [(what, args, which) for what, prefix, args, which in saves if any(n.startswith(prefix) for n in changed)]
+
+
+def learner_notes(merged: Params, changed: list[str]) -> list[str]:
+    if merged.get("INS_GYR_CAL") == 1 and any(n.startswith("INS_GYR") for n in changed):
+        return ["INS_GYR_CAL=1: the autopilot re-learns the gyro offsets at every boot (set 0 to keep these)"]
+    return []
+
+
+# -- holding a fit (mavcal.params.projection) ---------------------------------------------------
+def _custom(draft: Draft, n: int, target: np.ndarray) -> None:
+    draft.set(custom_rotation_names(n), matrix_euler_deg(target))
+    if "CUST_ROT_ENABLE" in draft.current:
+        draft.values["CUST_ROT_ENABLE"] = 1.0
+
+
+def hold_board(draft: Draft, target: np.ndarray) -> None:
+    """The nearest enum entry, or CUST_ROT1 (AHRS_ORIENTATION=101) when allowed and the vehicle has it."""
+    code, distance = nearest_enum(ARDUPILOT_ENUM, target)
+    if distance > ENUM_TOLERANCE and draft.allow_custom_rotation and "CUST_ROT1_ROLL" in draft.current:
+        _custom(draft, 1, target)
+        draft.values["AHRS_ORIENTATION"] = 101.0
+    else:
+        draft.values["AHRS_ORIENTATION"] = float(code)
+
+
+def _hold_external_compass(draft: Draft, i: int, target: np.ndarray) -> None:
+    """CUST_ROT2 for the first external compass that needs it; any other keeps its nearest enum."""
+    code, distance = nearest_enum(ARDUPILOT_ENUM, target)
+    free = "CUST_ROT2_ROLL" not in draft.values and "CUST_ROT2_ROLL" in draft.current
+    if distance > ENUM_TOLERANCE and draft.allow_custom_rotation and free:
+        _custom(draft, 2, target)
+        code = 102
+    draft.values[compass_orient_name(i)] = float(code)
+
+
+def imu_rotation(draft: Draft, sensor: str, i: int, target: np.ndarray) -> np.ndarray:
+    """Every IMU shares the board rotation."""
+    return board_rotation(draft.merged)
+
+
+def accel_offsets(draft: Draft, i: int, offset: np.ndarray) -> np.ndarray:
+    if not any(f32(v) for v in offset):
+        offset = offset.copy()
+        offset[0] = NONZERO_ACCEL_OFFSET
+        draft.notes.append(
+            f"accelerometer {i + 1}: X offset set to {NONZERO_ACCEL_OFFSET} m/s², not 0, for the pre-arm check"
+        )
+    return offset
+
+
+def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None:
+    """``s * M @ (R_O @ x + ofs)``: M symmetric after the rotation, s = COMPASS_SCALE when the diagonal
+    strays outside 0.8..1.2."""
+    if draft.current.get(compass_external_name(i), 0) != 0:
+        _hold_external_compass(draft, i, scipy.linalg.polar(k.A, side="left")[0])
+    r = compass_rotation(draft.merged, i)
+    s_m = sym(k.A @ r.T)
+    why = compass_off_by(k.A, r, "left")
+    positive_definite(s_m, "mag", i, why)
+    ofs = np.linalg.solve(s_m, refit_constant(k, s_m @ r, truth))
+    diag = np.diag(s_m)
+    lo, hi = COMPASS_SCALE_RANGE
+    scale = 0.0 if ((diag >= 0.8) & (diag <= 1.2)).all() else float(diag.mean())
+    if scale and not lo <= scale <= hi:
+        raise ParamError(
+            f"compass {i + 1}: its mean scale {scale:.3g} is outside COMPASS_SCALE's [{lo:.3f}, {hi}] ({why})"
+        )
+    m = s_m / (scale or 1.0)
+    draft.set(compass_offset_names(i), ofs / MGAUSS)
+    draft.set(compass_diagonal_names(i), np.diag(m))
+    draft.set(compass_offdiagonal_names(i), (m[0, 1], m[0, 2], m[1, 2]))
+    draft.values[compass_scale_name(i)] = scale
+
+
+def keep_after_neutral(draft: Draft, sensors: set[str]) -> None:
+    """Neutralising turned COMPASS_MOTCT off: put it back with the compass calibration."""
+    if "COMPASS_MOTCT" in draft.current and "mag" in sensors:
+        draft.values["COMPASS_MOTCT"] = float(draft.current["COMPASS_MOTCT"])
+
+
+def rotation_removed(params: Params, sensor: str, i: int, k: np.ndarray) -> np.ndarray:
+    if sensor == "mag":
+        return k @ compass_rotation(params, i).T
+    return board_rotation(params).T @ k
+
+
+class ArduPilot:
+    """ArduPilot as an :class:`mavcal.params.autopilot.Autopilot`: this module's functions."""
+
+    name = "ardupilot"
+    label = NAME
+    sensors = SENSORS
+    max_instances = MAX_INSTANCES
+    param_encoding = "c_cast"
+    imu_sources = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+    param_files = ("ardupilot.param", "ardupilot.parm")  # Mission Planner's and MAVProxy's
+    boot_learners = ("INS_GYR_CAL",)
+    rules = RULES
+
+    offset_names = staticmethod(offset_names)
+    scale_names = staticmethod(scale_names)
+    id_name = staticmethod(id_name)
+    instances = staticmethod(instances)
+    storage_instance = staticmethod(storage_instance)
+    chain = staticmethod(chain)
+    neutral = staticmethod(neutral)
+    needs_reboot = staticmethod(needs_reboot)
+    prearm_problems = staticmethod(prearm_problems)
+    save_commands = staticmethod(save_commands)
+    learner_notes = staticmethod(learner_notes)
+    hold_board = staticmethod(hold_board)
+    imu_rotation = staticmethod(imu_rotation)
+    accel_offsets = staticmethod(accel_offsets)
+    hold_mag = staticmethod(hold_mag)
+    keep_after_neutral = staticmethod(keep_after_neutral)
+    rotation_removed = staticmethod(rotation_removed)
+
+    @staticmethod
+    def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:
+        """Every stream carries the corrected data; compass streams are numbered by priority."""
+        return chain(params, sensor, storage_instance(params, sensor, instance))

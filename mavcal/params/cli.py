@@ -13,8 +13,6 @@ from pathlib import Path
 
 from mavcal.errors import InputError
 
-SESSION_FILES = {"ardupilot": "ardupilot.param", "px4": "px4.params"}
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this room's subcommands (each sets ``func(args) -> int``)."""
@@ -100,14 +98,15 @@ def _restore(args: argparse.Namespace) -> int:
 def _upload(args: argparse.Namespace) -> int:
     from mavcal.mavlink_bridge import connect
     from mavcal.params import files
+    from mavcal.params.autopilot import autopilot
     from mavcal.params.upload import upload
 
     if not args.session.is_dir():
         raise InputError(f"{args.session} is not a session folder")
     with connect(args.fc, timeout=args.timeout) as vehicle:
-        name = SESSION_FILES.get(vehicle.identity.autopilot)
-        path = args.session / "params" / (name or "")
-        if name is None or not path.is_file():
+        name = autopilot(vehicle.identity.autopilot).param_files[0]
+        path = args.session / "params" / name
+        if not path.is_file():
             raise InputError(f"{args.session} has no params/{name} for this {vehicle.identity.autopilot} vehicle")
         report = upload(vehicle, files.read(path).values, args.session)
     print(report.summary())

@@ -12,8 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavcal.conventions.sensor_model import Affine3
-from mavcal.errors import InputError
-from mavcal.params.firmware import firmware
+from mavcal.params.autopilot import autopilot
 from mavcal.params.values import Params, f32
 
 
@@ -27,24 +26,17 @@ class NeutralPlan:
 
 def neutral_plan(flavour: str, current: Params) -> NeutralPlan:
     """Only the values that differ from the vehicle's current ones (compared as float32)."""
-    fw = firmware(flavour)
-    changes = {n: v for n, v in fw.neutral(current).items() if n in current and f32(current[n]) != f32(v)}
-    return NeutralPlan(changes, tuple(n for n in changes if fw.needs_reboot(n)))
+    ap = autopilot(flavour)
+    changes = {n: v for n, v in ap.neutral(current).items() if n in current and f32(current[n]) != f32(v)}
+    return NeutralPlan(changes, tuple(n for n in changes if ap.needs_reboot(n)))
 
 
 def stream_chain(flavour: str, params: Params, sensor: str, instance: int, source: str = "SCALED_IMU") -> Affine3:
     """What turns raw data into the numbers a stream carries; ``instance`` is the stream's (for
-    ArduPilot compasses the priority slot, mapped to its parameter block by device id).
-
-    PX4's SCALED_IMUn mag fields are the raw driver output (autopilot_facts.md §4.4), and PX4's
-    HIGHRES_IMU has the EKF's bias estimates subtracted, so it cannot be inverted.
+    ArduPilot compasses the priority slot, mapped to its parameter block by device id). Some streams
+    cannot be inverted (PX4's HIGHRES_IMU): InputError.
     """
-    if flavour == "px4" and source == "HIGHRES_IMU":
-        raise InputError("PX4's HIGHRES_IMU has the EKF bias estimates subtracted: invert SCALED_IMU data instead")
-    if flavour == "px4" and sensor == "mag":
-        return Affine3()
-    fw = firmware(flavour)
-    return fw.chain(params, sensor, fw.storage_instance(params, sensor, instance))
+    return autopilot(flavour).stream_chain(params, sensor, instance, source)
 
 
 def raw_from_reported(

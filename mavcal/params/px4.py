@@ -10,11 +10,16 @@ Instance numbers are the CAL slot numbers 0..3.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import scipy.linalg
 
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
-from mavcal.params.rotations import PX4_ENUM, enum_matrix, euler_deg_matrix
+from mavcal.params.hold import Draft, compass_off_by, positive_definite, refit_constant, sym
+from mavcal.params.rotations import PX4_ENUM, enum_matrix, euler_deg_matrix, matrix_euler_deg, nearest_enum
+from mavcal.params.rules import Rule, between, one_of
 from mavcal.params.values import Params, need, vector
 
 NAME = "PX4"
@@ -43,8 +48,9 @@ def offset_names(sensor: str, i: int) -> list[str]:
 
 
 def scale_names(sensor: str, i: int) -> list[str]:
-    """Accel and mag only: PX4 has no gyro scale."""
-    return [f"{_stem(sensor, i)}_{a}SCALE" for a in AXES]
+    """Accel and mag; [] for the gyro: PX4 has no gyro scale."""
+    stem = _stem(sensor, i)
+    return [] if sensor == "gyro" else [f"{stem}_{a}SCALE" for a in AXES]
 
 
 def offdiagonal_names(i: int) -> list[str]:
@@ -129,9 +135,7 @@ def neutral(params: Params) -> dict[str, float]:
     values: dict[str, float] = {"SENS_BOARD_ROT": 0.0} | {n: 0.0 for n in LEVEL_NAMES}
     for sensor in SENSORS:
         for i in instances(params, sensor):
-            values.update({n: 0.0 for n in offset_names(sensor, i)})
-            if sensor != "gyro":
-                values.update({n: 1.0 for n in scale_names(sensor, i)})
+            values.update({n: 0.0 for n in offset_names(sensor, i)} | {n: 1.0 for n in scale_names(sensor, i)})
             if sensor == "mag":
                 values.update({n: 0.0 for n in offdiagonal_names(i)})
             if params.get(rot_name(sensor, i), -1) >= 0:
@@ -140,3 +144,131 @@ def neutral(params: Params) -> dict[str, float]:
         if name in params:
             values[name] = 0.0
     return values
+
+
+RULES: list[Rule] = [
+    (r"CAL_(ACC|MAG)\d_[XYZ]SCALE", between(0.1, 3.0), "0.1..3.0 (PX4 metadata)"),
+    (r"CAL_ACC\d_[XYZ]OFF", between(-35.0, 35.0), "-35..35 m/s² (sanity)"),
+    (r"CAL_GYRO\d_[XYZ]OFF", between(-math.radians(90), math.radians(90)), "|offset| <= 90 deg/s (sanity)"),
+    (r"CAL_MAG\d_[XYZ]OFF", between(-5.0, 5.0), "-5..5 gauss (sanity)"),
+    (r"CAL_MAG\d_[XYZ]ODIAG", between(-1.0, 1.0), "-1..1 (sanity)"),
+    (r"SENS_BOARD_ROT", lambda v: v in ROTATION_CODES or v == -1, "-1..40"),
+    (r"CAL_(ACC|GYRO)\d_ROT", lambda v: v in ROTATION_CODES or v == -1, "-1..40"),
+    (r"CAL_MAG\d_ROT", lambda v: v in ROTATION_CODES or v in (-1, CUSTOM_EULER), "-1..40 or 100"),
+    (r"SENS_BOARD_[XYZ]_OFF|CAL_MAG\d_(ROLL|PITCH|YAW)", between(-180, 180), "-180..180 deg"),
+    (r"IMU_GYRO_CAL_EN|SENS_IMU_AUTOCAL|MBE_ENABLE", one_of(0, 1), "0 or 1"),
+]
+
+
+def prearm_problems(merged: Params, values: Params) -> list[str]:
+    """A CAL slot is used only if its device id matches a sensor (§4.2): a slot with id 0 is ignored."""
+    found = []
+    for sensor in SENSORS:
+        for i in range(MAX_INSTANCES):
+            stem = id_name(sensor, i).removesuffix("_ID")
+            if any(n.startswith(stem + "_") for n in values) and merged.get(id_name(sensor, i), 1) == 0:
+                found.append(f"{id_name(sensor, i)}=0: PX4 ignores this calibration slot (no device id)")
+    return found
+
+
+def save_commands(changed: list[str]) -> list[tuple[str, tuple[float, ...], str]]:
+    """PX4 uses calibration values as soon as they are set: nothing to force-save."""
+    return []
+
+
+def learner_notes(merged: Params, changed: list[str]) -> list[str]:
+    if merged.get("IMU_GYRO_CAL_EN") == 1 and any(n.startswith("CAL_GYRO") for n in changed):
+        return ["IMU_GYRO_CAL_EN=1: PX4 re-learns the gyro offsets while still (set 0 to keep these)"]
+    return []
+
+
+def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:
+    """PX4's SCALED_IMUn mag fields are the raw driver output (autopilot_facts.md §4.4), and its
+    HIGHRES_IMU has the EKF's bias estimates subtracted, so it cannot be inverted."""
+    if source == "HIGHRES_IMU":
+        raise InputError("PX4's HIGHRES_IMU has the EKF bias estimates subtracted: invert SCALED_IMU data instead")
+    if sensor == "mag":
+        return Affine3()
+    return chain(params, sensor, storage_instance(params, sensor, instance))
+
+
+# -- holding a fit (mavcal.params.projection) ---------------------------------------------------
+def hold_board(draft: Draft, target: np.ndarray) -> None:
+    """The nearest SENS_BOARD_ROT, the rest in the level adjustment SENS_BOARD_X/Y/Z_OFF."""
+    code, _ = nearest_enum(PX4_ENUM, target, ROTATION_CODES)
+    draft.values["SENS_BOARD_ROT"] = float(code)
+    draft.set(LEVEL_NAMES, matrix_euler_deg(target @ enum_matrix(PX4_ENUM, code).T))
+
+
+def _hold_external(draft: Draft, sensor: str, i: int, target: np.ndarray) -> None:
+    relative = level_adjustment(draft.merged).T @ target
+    if sensor == "mag" and draft.allow_custom_rotation and custom_euler_names(i)[0] in draft.current:
+        draft.values[rot_name(sensor, i)] = float(CUSTOM_EULER)
+        draft.set(custom_euler_names(i), matrix_euler_deg(relative))
+    else:
+        draft.values[rot_name(sensor, i)] = float(nearest_enum(PX4_ENUM, relative, ROTATION_CODES)[0])
+
+
+def imu_rotation(draft: Draft, sensor: str, i: int, target: np.ndarray) -> np.ndarray:
+    """The board rotation, or the sensor's own CAL_*n_ROT for an external one."""
+    if draft.current.get(rot_name(sensor, i), -1) >= 0:
+        _hold_external(draft, sensor, i, target)
+    return sensor_rotation(draft.merged, sensor, i)
+
+
+def accel_offsets(draft: Draft, i: int, offset: np.ndarray) -> np.ndarray:
+    return offset
+
+
+def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None:
+    """``R @ S @ (x - OFF)``: S symmetric before the rotation."""
+    if draft.current.get(rot_name("mag", i), -1) >= 0:
+        _hold_external(draft, "mag", i, scipy.linalg.polar(k.A)[0])
+    r = sensor_rotation(draft.merged, "mag", i)
+    s = sym(r.T @ k.A)
+    positive_definite(s, "mag", i, compass_off_by(k.A, r, "right"))
+    offset = -np.linalg.solve(r @ s, refit_constant(k, r @ s, truth))
+    draft.set(offset_names("mag", i), offset)
+    draft.set(scale_names("mag", i), np.diag(s))
+    draft.set(offdiagonal_names(i), (s[0, 1], s[0, 2], s[1, 2]))
+
+
+def keep_after_neutral(draft: Draft, sensors: set[str]) -> None:
+    """Nothing neutralised needs putting back."""
+
+
+def rotation_removed(params: Params, sensor: str, i: int, k: np.ndarray) -> np.ndarray:
+    return sensor_rotation(params, sensor, i).T @ k
+
+
+class PX4:
+    """PX4 as an :class:`mavcal.params.autopilot.Autopilot`: this module's functions."""
+
+    name = "px4"
+    label = NAME
+    sensors = SENSORS
+    max_instances = MAX_INSTANCES
+    param_encoding = "bytewise"
+    imu_sources = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
+    param_files = ("px4.params",)  # QGroundControl's
+    boot_learners = ("IMU_GYRO_CAL_EN",)
+    rules = RULES
+
+    offset_names = staticmethod(offset_names)
+    scale_names = staticmethod(scale_names)
+    id_name = staticmethod(id_name)
+    instances = staticmethod(instances)
+    storage_instance = staticmethod(storage_instance)
+    chain = staticmethod(chain)
+    stream_chain = staticmethod(stream_chain)
+    neutral = staticmethod(neutral)
+    needs_reboot = staticmethod(needs_reboot)
+    prearm_problems = staticmethod(prearm_problems)
+    save_commands = staticmethod(save_commands)
+    learner_notes = staticmethod(learner_notes)
+    hold_board = staticmethod(hold_board)
+    imu_rotation = staticmethod(imu_rotation)
+    accel_offsets = staticmethod(accel_offsets)
+    hold_mag = staticmethod(hold_mag)
+    keep_after_neutral = staticmethod(keep_after_neutral)
+    rotation_removed = staticmethod(rotation_removed)

@@ -18,7 +18,7 @@ from typing import Protocol
 
 from mavcal.errors import LinkError, MavcalError, ParamError, UserAbort
 from mavcal.params import files
-from mavcal.params.firmware import firmware
+from mavcal.params.autopilot import Autopilot, autopilot
 from mavcal.params.neutral import neutral_plan
 from mavcal.params.validate import validate
 from mavcal.params.values import canonical
@@ -86,21 +86,14 @@ def _differs(current: Mapping[str, float], types: Mapping[str, int], name: str, 
     return canonical(current[name], types.get(name)) != canonical(value, types.get(name))
 
 
-def _post_steps(vehicle: Vehicle, flavour: str, changed: list[str]) -> list[str]:
-    """ArduPilot: force-save accel and compass calibration so the pre-arm checks accept the new values
-    without an onboard calibration (MAV_CMD_PREFLIGHT_CALIBRATION param5=76 / param2=76, §3.5)."""
-    if flavour != "ardupilot":
-        return []
+def _post_steps(vehicle: Vehicle, ap: Autopilot, changed: list[str]) -> list[str]:
+    """Force-save what the autopilot would otherwise not accept without an onboard calibration."""
     done = []
-    for what, prefix, args, which in (
-        ("accel", "INS_ACC", (0, 0, 0, 0, 76, 0, 0), "param5"),
-        ("compass", "COMPASS_", (0, 76, 0, 0, 0, 0, 0), "param2"),
-    ):
-        if any(n.startswith(prefix) for n in changed):
-            result = vehicle.command_long(MAV_CMD_PREFLIGHT_CALIBRATION, *args)
-            if result != MAV_RESULT_ACCEPTED:
-                raise ParamError(f"the autopilot refused to save the {what} calibration (MAV_RESULT {result})")
-            done.append(f"saved the {what} calibration (MAV_CMD_PREFLIGHT_CALIBRATION {which}=76)")
+    for what, args, which in ap.save_commands(changed):
+        result = vehicle.command_long(MAV_CMD_PREFLIGHT_CALIBRATION, *args)
+        if result != MAV_RESULT_ACCEPTED:
+            raise ParamError(f"the autopilot refused to save the {what} calibration (MAV_RESULT {result})")
+        done.append(f"saved the {what} calibration (MAV_CMD_PREFLIGHT_CALIBRATION {which}=76)")
     return done
 
 
@@ -114,14 +107,6 @@ def _read_back(vehicle: Vehicle, expected: Mapping[str, float]) -> None:
     wrong = [f"{n}={got[n]:.9g} (wanted {v:.9g})" for n, v in expected.items() if _differs(got, types, n, v)]
     if wrong:
         raise ParamError("read back after the upload differs: " + ", ".join(wrong))
-
-
-def _notes(flavour: str, merged: Mapping[str, float], changed: list[str]) -> list[str]:
-    if flavour == "ardupilot" and merged.get("INS_GYR_CAL") == 1 and any(n.startswith("INS_GYR") for n in changed):
-        return ["INS_GYR_CAL=1: the autopilot re-learns the gyro offsets at every boot (set 0 to keep these)"]
-    if flavour == "px4" and merged.get("IMU_GYRO_CAL_EN") == 1 and any(n.startswith("CAL_GYRO") for n in changed):
-        return ["IMU_GYRO_CAL_EN=1: PX4 re-learns the gyro offsets while still (set 0 to keep these)"]
-    return []
 
 
 def upload(
@@ -143,7 +128,7 @@ def upload(
     second full read when the caller has just fetched every parameter; it becomes the backup.
     """
     flavour = vehicle.identity.autopilot
-    fw = firmware(flavour)
+    ap = autopilot(flavour)
     heartbeat = getattr(vehicle, "heartbeat", None)
     if heartbeat is not None and heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
         raise ParamError("the vehicle is armed: disarm it before changing its calibration (nothing was sent)")
@@ -164,8 +149,8 @@ def upload(
             if on_progress is not None:
                 on_progress(name, value)
         stage = "in the post-steps"
-        steps = [] if neutral else _post_steps(vehicle, flavour, list(changes))
-        rebooted = any(fw.needs_reboot(n) for n in changes)
+        steps = [] if neutral else _post_steps(vehicle, ap, list(changes))
+        rebooted = any(ap.needs_reboot(n) for n in changes)
         if rebooted:
             stage = "in the reboot"
             vehicle.reboot(timeout=reboot_timeout)
@@ -177,7 +162,7 @@ def upload(
             raise UserAbort(str(error)) from exc
         raise error from exc
     changed = {n: (current[n], v) for n, v in changes.items()}
-    notes = _notes(flavour, {**current, **changes}, touched)
+    notes = ap.learner_notes({**current, **changes}, touched)
     return UploadReport(backup, changed, rebooted, tuple(steps), tuple(notes))
 
 
@@ -211,7 +196,7 @@ def _restore_after_failure(
 
 def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> list[str]:
     """Set each value, retrying through a link that is down for up to ``timeout`` s; reboot if needed."""
-    fw = firmware(vehicle.identity.autopilot)
+    ap = autopilot(vehicle.identity.autopilot)
     deadline = time.monotonic() + timeout
     pending = dict(values)
     while pending:
@@ -223,7 +208,7 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
                 raise
             continue
         del pending[name]
-    if any(fw.needs_reboot(n) for n in values):
+    if any(ap.needs_reboot(n) for n in values):
         vehicle.reboot(timeout=max(timeout, 30.0))
     _read_back(vehicle, values)
     return list(values)

@@ -41,9 +41,6 @@ Progress = Callable[[dict], None]
 
 #: streams recorded in every phase, in Hz (HIGHRES_IMU gives float accel/gyro for the primary IMU)
 RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
-#: the autopilots' boot-time gyro calibrations: left on, they overwrite the uploaded gyro offsets at the
-#: next boot (and an upload that needs a reboot could never read its own offsets back)
-BOOT_GYRO_CAL = ("INS_GYR_CAL", "IMU_GYRO_CAL_EN")
 #: host seconds without a heartbeat after which the FC counts as gone (ArduPilot sends one a second)
 LINK_TIMEOUT_S = 3.5
 #: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
@@ -273,13 +270,17 @@ class _Session:
         return fit
 
     def _project(self, fit):
+        from mavcal.params.autopilot import autopilot
         from mavcal.params.projection import project
         from mavcal.params.validate import validate
 
         self.emit("project")
+        ap = autopilot(self.flavour)
         try:
             projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
-            keep = {n: 0.0 for n in BOOT_GYRO_CAL if n in self.backup and ("gyro", 0) in fit.fits}
+            # the boot-time gyro learners, left on, overwrite the uploaded gyro offsets at the next boot
+            # (and an upload that needs a reboot could never read its own offsets back)
+            keep = {n: 0.0 for n in ap.boot_learners if n in self.backup and ("gyro", 0) in fit.fits}
             projection = replace(projection, values={**projection.values, **keep})
             validate(self.flavour, projection.values, self.backup)
         except MavcalError as exc:
@@ -300,10 +301,8 @@ class _Session:
         from mavcal.params import files
 
         (self.bundle / "params").mkdir(exist_ok=True)
-        # Mission Planner and MAVProxy files for ArduPilot, QGroundControl's for PX4 (what `mavcal upload
-        # SESSION` reads), and JSON for scripts
-        names = ["ardupilot.param", "ardupilot.parm"] if self.flavour == "ardupilot" else ["px4.params"]
-        for name in [*names, "params.json"]:
+        # the autopilot's own formats (the first is what `mavcal upload SESSION` reads), and JSON for scripts
+        for name in [*ap.param_files, "params.json"]:
             files.write(self.bundle / "params" / name, projection.values, types=self.types)
         return projection
 

@@ -16,8 +16,7 @@ from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import ParamError, UserAbort
 from mavcal.mavlink_bridge import ParamClient, connect
 from mavcal.params import files
-from mavcal.params.cli import SESSION_FILES
-from mavcal.params.firmware import firmware
+from mavcal.params.autopilot import autopilot
 from mavcal.params.neutral import raw_from_reported, stream_chain
 from mavcal.params.projection import project
 from mavcal.params.upload import neutralise, upload
@@ -83,7 +82,7 @@ def _chain(flavour, params, sensor, instance, source):
     """The stream's chain. The bench's HIGHRES_IMU carries PX4's calibrated mag with no EKF bias at rest,
     so there the firmware chain applies directly (stream_chain refuses PX4 HIGHRES_IMU on real vehicles)."""
     if flavour == "px4" and source == "HIGHRES_IMU":
-        return firmware("px4").chain(params, sensor, instance)
+        return autopilot("px4").chain(params, sensor, instance)
     return stream_chain(flavour, params, sensor, instance, source)
 
 
@@ -206,7 +205,7 @@ def test_cli_uploads_a_session_and_restores_its_backup_by_hand(sim, tmp_path, ca
     session = tmp_path / "session"
     values = CALIBRATED[flavour]
     (session / "params").mkdir(parents=True)
-    files.write(session / "params" / SESSION_FILES[flavour], values)
+    files.write(session / "params" / autopilot(flavour).param_files[0], values)
     assert main(["upload", str(session), "--fc", b.fc]) == 0
     assert f"changed {len(values)} parameters" in capsys.readouterr().out
     (backup,) = (session / "params").glob("backup-*.params")
