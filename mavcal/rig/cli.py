@@ -1,13 +1,16 @@
 """Subcommands of this room; handlers import their heavy modules lazily so `mavcal --help` stays quick.
 
+mavcal rig setup [--rig PORT] [--baud N]            first run: servo IDs and baud, zero pose, station rig config
 mavcal rig check [--rig PORT | --rig-config FILE]   ping, read, print joint angles, a small test motion
 mavcal rig zero --rig-config FILE                   record the present pose as zero in the config
+(without --rig/--rig-config: the station's rig config, else the rig found on the serial ports; rig/discovery.py)
 mavcal plan show NAME|FILE [--rig-config FILE]      the plan's segments and the rig time it needs
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 #: Size of the test motion of `mavcal rig check`, deg per joint.
 CHECK_MOTION_DEG = 5.0
@@ -15,8 +18,15 @@ CHECK_MOTION_DEG = 5.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this room's subcommands (each sets ``func(args) -> int``)."""
-    rig = sub.add_parser("rig", help="the gimbal rig: check the servos, set the zero")
+    rig = sub.add_parser("rig", help="the gimbal rig: set it up, check the servos, set the zero")
     rig_sub = rig.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
+    setup = rig_sub.add_parser(
+        "setup", help="first run: find the servos, set their IDs and baud, record the zero, write the station config"
+    )
+    setup.add_argument("--rig", metavar="PORT", help="serial port of the servo bus (default: find it)")
+    setup.add_argument("--baud", type=int, default=57600, help="baud rate to set the servos to (default 57600)")
+    setup.add_argument("--config", type=Path, metavar="FILE", help="where to write (default: the station's rig config)")
+    setup.set_defaults(func=_setup)
     check = rig_sub.add_parser("check", help="ping the servos, print the joint angles, move each joint a little")
     _rig_options(check)
     check.add_argument("--no-motion", action="store_true", help="only ping and read, do not move")
@@ -41,15 +51,20 @@ def _rig_options(p: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from mavcal.errors import InputError
-    from mavcal.rig import config
+    from mavcal.rig import discovery
 
-    cfg = config.load(args.rig_config) if args.rig_config else config.RigConfig()
-    if args.rig:
-        cfg = cfg.with_port(args.rig)
-    elif not args.rig_config:
-        raise InputError("give the servo bus with --rig PORT or --rig-config FILE")
-    return cfg
+    choice = discovery.resolve(args.rig, args.rig_config)
+    print(f"rig: {choice.source}")
+    return choice.config
+
+
+def _setup(args: argparse.Namespace) -> int:
+    from mavcal.rig import discovery
+    from mavcal.rig.setup import run_setup
+
+    path = args.config or discovery.station_config_path()
+    run_setup(args.rig, args.baud, path, ask=input, say=lambda line: print(line, flush=True))
+    return 0
 
 
 def _angles(joints) -> str:
@@ -93,23 +108,15 @@ def _zero(args: argparse.Namespace) -> int:
 
     from mavcal.rig import config
     from mavcal.rig.config import AXES
-    from mavcal.rig.driver import ServoBus
+    from mavcal.rig.setup import read_zero
 
     cfg = config.load(args.rig_config)
     if args.rig:
         cfg = cfg.with_port(args.rig)
-    bus = ServoBus(cfg.port, cfg.baud, {a: cfg.joints[a].id for a in AXES})
-    bus.open()
-    try:
-        bus.check()
-        steps = bus.read_status().position
-    finally:
-        bus.close()
-    joints = {a: replace(cfg.joints[a], zero=int(s)) for a, s in zip(AXES, steps, strict=True)}
+    zeros = read_zero(cfg, {a: cfg.joints[a].id for a in AXES})
+    joints = {a: replace(cfg.joints[a], zero=zeros[a]) for a in AXES}
     config.save(replace(cfg, joints=joints), args.rig_config)
-    print(
-        f"zero recorded in {args.rig_config}: " + ", ".join(f"{a} {int(s)}" for a, s in zip(AXES, steps, strict=True))
-    )
+    print(f"zero recorded in {args.rig_config}: " + ", ".join(f"{a} {zeros[a]}" for a in AXES))
     return 0
 
 

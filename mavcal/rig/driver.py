@@ -21,10 +21,13 @@ import numpy as np
 import serial
 
 from mavcal.errors import RigError
+from mavcal.rig.config import BAUD_RATES
 
 MODEL_XL330_M288 = 1200
 
 # Control table of the XL330-M288-T (ROBOTIS e-manual).
+ADDR_ID = 7
+ADDR_BAUD_RATE = 8
 ADDR_RETURN_DELAY = 9
 ADDR_DRIVE_MODE = 10
 ADDR_OPERATING_MODE = 11
@@ -330,5 +333,80 @@ class ServoBus:
             return transaction()
         except (OSError, termios.error, serial.SerialException) as exc:
             raise RigError(f"lost the servo bus {self.port_name}: {exc}") from exc
+        finally:
+            self._port.is_using = False
+
+
+class BusProbe:
+    """One serial port as a scan and the first-run setup see it: pings at any baud, ID and baud changes.
+
+    Unlike :class:`ServoBus` it knows no joints; every reply window is short (``reply_margin_ms``) so
+    that a silent port costs little, and a missing reply is an answer ("nobody there"), not an error.
+    """
+
+    def __init__(self, port: str, reply_margin_ms: float = 25.0, read_block_s: float = 0.002) -> None:
+        self.port_name = port
+        self._port = _BlockingPort(port, read_block_s, reply_margin_ms)
+        self._ph = dxl.PacketHandler(2.0)
+
+    def __enter__(self) -> BusProbe:
+        self._port.baudrate = 57600
+        try:
+            self._port.setupPort(57600)
+        except (OSError, serial.SerialException) as exc:
+            raise RigError(f"cannot open {self.port_name}: {exc}") from exc
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._port.closePort()
+        except (OSError, termios.error, serial.SerialException):
+            pass
+
+    def set_baud(self, baud: int) -> None:
+        if self._port.baudrate != baud:
+            self._io(lambda: self._port.setBaudRate(baud))
+
+    def ping(self, dxl_id: int, margin_ms: float | None = None) -> int | None:
+        """Model number of the servo ``dxl_id`` at the present baud, or None if nothing answered."""
+        saved = self._port.reply_margin_ms
+        self._port.reply_margin_ms = saved if margin_ms is None else margin_ms
+        try:
+            model, result, _err = self._io(lambda: self._ph.ping(self._port, dxl_id))
+        finally:
+            self._port.reply_margin_ms = saved
+        return int(model) if result == dxl.COMM_SUCCESS else None
+
+    def broadcast_ping(self) -> dict[int, int]:
+        """{ID: model} of every servo at the present baud (the SDK waits its whole window: 1.4 s at 57600)."""
+        found, _result = self._io(lambda: self._ph.broadcastPing(self._port))
+        return {int(i): int(v[0]) for i, v in found.items()}
+
+    def torque_off(self, dxl_id: int) -> None:
+        result, _err = self._io(lambda: self._ph.write1ByteTxRx(self._port, dxl_id, ADDR_TORQUE_ENABLE, 0))
+        if result != dxl.COMM_SUCCESS:
+            raise RigError(f"ID {dxl_id} on {self.port_name}: no reply switching the torque off")
+
+    def write_id(self, dxl_id: int, new_id: int) -> None:
+        """ID(7). Whether the status packet carries the old or the new ID is not documented, so none is
+        awaited: the reply window passes, then the caller pings ``new_id`` to see that it took."""
+        self._write_blind(dxl_id, ADDR_ID, new_id)
+
+    def write_baud(self, dxl_id: int, baud: int) -> None:
+        """Baud Rate(8) of one servo, which answers at the new rate from then on (its status packet may
+        come at either rate: none is awaited)."""
+        self._write_blind(dxl_id, ADDR_BAUD_RATE, BAUD_RATES.index(baud))
+
+    def _write_blind(self, dxl_id: int, addr: int, value: int) -> None:
+        self._io(lambda: self._ph.write1ByteTxOnly(self._port, dxl_id, addr, value))
+        time.sleep((self._port.tx_time_per_byte * 11 + self._port.reply_margin_ms) / 1000.0)
+        self._io(self._port.clearPort)  # the status packet, if any, must not answer the next request
+
+    def _io(self, transaction):
+        self._port.is_using = False
+        try:
+            return transaction()
+        except (OSError, termios.error, serial.SerialException) as exc:
+            raise RigError(f"lost the serial port {self.port_name}: {exc}") from exc
         finally:
             self._port.is_using = False

@@ -56,7 +56,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
+    import contextlib
+
     from mavcal.errors import InputError
+    from mavcal.service.inputs import check_inputs
     from mavcal.service.progress import ConsoleProgress
     from mavcal.service.session import CalibrateOptions, calibrate
     from mavcal.service.verdict import print_verdict
@@ -75,15 +78,19 @@ def _calibrate(args: argparse.Namespace) -> int:
         gravity=args.gravity,
         field_intensity=args.field_intensity,
     )
-    with ConsoleProgress(enabled=not (args.quiet or args.json)) as progress:
+    with contextlib.ExitStack() as stack:
         if args.sim:
             from mavcal.service.simproc import run_bench
 
-            with run_bench(truth=args.truth, seed=args.seed, speedup=args.speedup, flavour=args.flavour) as bench:
-                opts.fc, opts.rig, opts.rig_config = bench.fc, bench.serial, None
-                result = calibrate(opts, progress=progress)
-        else:
-            result = calibrate(opts, progress=progress)
+            bench = stack.enter_context(
+                run_bench(truth=args.truth, seed=args.seed, speedup=args.speedup, flavour=args.flavour)
+            )
+            opts.fc, opts.rig, opts.rig_config = bench.fc, bench.serial, None
+        inputs = check_inputs(opts)  # usage errors: before any session folder, progress line, rig or FC
+        if not args.quiet:
+            print(f"rig: {inputs.rig.source}", file=sys.stderr, flush=True)
+        with ConsoleProgress(enabled=not (args.quiet or args.json)) as progress:
+            result = calibrate(opts, progress=progress, inputs=inputs)
     if args.json:
         json.dump(result.verdict(), sys.stdout, indent=2)
         print()

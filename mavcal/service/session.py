@@ -29,12 +29,12 @@ from mavcal.conventions.frames import G0
 from mavcal.errors import (
     LinkError,
     MavcalError,
-    RigError,
     UserAbort,
     VerificationError,
 )
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import FitInput
+from mavcal.service.inputs import Inputs, check_inputs
 from mavcal.service.phase import Phase, load_phase
 
 Progress = Callable[[dict], None]
@@ -104,15 +104,20 @@ class _Emitter:
 
 
 def calibrate(
-    opts: CalibrateOptions, progress: Progress | None = None, stop: threading.Event | None = None
+    opts: CalibrateOptions,
+    progress: Progress | None = None,
+    stop: threading.Event | None = None,
+    inputs: Inputs | None = None,
 ) -> SessionResult:
-    """Run one calibration. Failures come back in the result (ok False, exit_code, error); only a
-    user abort (Ctrl-C or ``stop``) raises, as UserAbort, after the rig and the vehicle are safe."""
+    """Run one calibration. Usage errors raise InputError before anything is created or opened (``inputs``:
+    the options already checked); other failures come back in the result (ok False, exit_code, error);
+    a user abort (Ctrl-C or ``stop``) raises, as UserAbort, after the rig and the vehicle are safe."""
+    inputs = inputs or check_inputs(opts)
     bundle = new_session_dir(opts.out)
     result = SessionResult(ok=False, exit_code=1, error=None, bundle=bundle)
     emit = _Emitter(progress, stop)
     try:
-        _Session(opts, bundle, result, emit).run()
+        _Session(opts, bundle, result, emit).run(inputs)
         result.ok, result.exit_code = True, 0
     except UserAbort as exc:
         result.error, result.exit_code = str(exc) or "interrupted", UserAbort.exit_code
@@ -164,13 +169,12 @@ class _Session:
         self.shortfalls: dict[str, list[str]] = {}
 
     # -- the whole job ------------------------------------------------------------------------------
-    def run(self) -> None:
+    def run(self, inputs: Inputs) -> None:
         from mavcal.mavlink_bridge import connect
         from mavcal.rig import plans
         from mavcal.rig.runner import Rig
 
-        rig_config = self._rig_config()
-        plan = plans.resolve(self.opts.plan)
+        rig_config, plan = inputs.rig.config, inputs.plan
         verify = plans.verify_plan()
         self.emit("connect")
         with Rig(rig_config) as rig:
@@ -194,15 +198,6 @@ class _Session:
                 vehicle.close()
 
     # -- phases -------------------------------------------------------------------------------------
-    def _rig_config(self):
-        from mavcal.rig import config as rig_config
-
-        if self.opts.rig_config is not None:
-            return rig_config.load(self.opts.rig_config)
-        if self.opts.rig is None:
-            raise RigError("no rig given: --rig PORT or --rig-config FILE")
-        return rig_config.RigConfig().with_port(self.opts.rig)
-
     def _identify(self, vehicle, rig_config, plan) -> None:
         from mavcal.rig import plans
 
