@@ -17,6 +17,7 @@ from mavcal.cli import main
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9", "--plan", "nope"], "no plan named 'nope'"),
         (["--fc", "udp:14550", "--rig-config", "missing.toml"], "rig config missing.toml: cannot read"),
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9", "--out", "a-file/session"], "a-file is not a folder"),
+        (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9"], "rig port /dev/ttyUSB9 does not exist"),
     ],
 )
 def test_usage_errors_leave_nothing_behind(tmp_path, monkeypatch, capsys, args, why):

@@ -7,7 +7,8 @@ FILE``; the station's rig config, written by `mavcal rig setup`, at ``$MAVCAL_RI
 What the scan opens: the USB serial adapters pyserial lists (/dev/ttyUSB*, /dev/ttyACM*; a ROBOTIS
 U2D2 first, then other FTDI adapters, then the rest), and the paths that match the globs in
 ``$MAVCAL_RIG_PORTS`` (``:``-separated; for virtual ports: the bench's ``--serial-link``, a socat link).
-It never opens /dev/pts/* or legacy UARTs (ttyS*) by itself: a terminal or a modem would get the pings.
+It never opens /dev/pts/* or legacy UARTs (ttyS*) by itself (a terminal or a modem would get the pings),
+nor a flight controller's own USB port (known autopilot USB ids, and the --fc device).
 On each port it pings IDs 1-3 at the XL330 baud rates (factory 57600 first) with a short reply window
 and stops at the first baud where anything answers; a silent port costs about 0.6 s, ports are scanned
 side by side. The rig is the one port where three XL330-M288-T answer as IDs 1, 2 and 3.
@@ -33,6 +34,10 @@ SCAN_BAUDS = (57600, 1_000_000, 115200, 2_000_000, 3_000_000, 4_000_000, 9600)
 #: USB ids of the Dynamixel adapters, most specific first: ROBOTIS U2D2 (FTDI FT232H), USB2Dynamixel (FT232R).
 ADAPTERS = {(0x0403, 0x6014): "U2D2", (0x0403, 0x6001): "FTDI FT232R (USB2Dynamixel?)"}
 FTDI_VID = 0x0403
+#: Autopilots on USB are not pinged (a MAVLink link may be open on them): PX4/3DR, CubePilot, Holybro vendor
+#: ids and ArduPilot's ChibiOS ids on pid.codes.
+AUTOPILOT_VIDS = {0x26AC, 0x2DAE, 0x3162}
+AUTOPILOT_IDS = {(0x1209, 0x5740), (0x1209, 0x5741)}
 HOW_TO_CHOOSE = (
     "give --rig PORT or --rig-config FILE, run `mavcal rig setup`, or list virtual ports in "
     f"${PORTS_ENV} (e.g. /tmp/bench/rig*)"
@@ -124,7 +129,11 @@ def candidates(exclude: tuple[str, ...] = ()) -> list[Candidate]:
     """USB serial adapters (Dynamixel adapters first), then the $MAVCAL_RIG_PORTS matches; each device once."""
     from serial.tools import list_ports
 
-    usb = [p for p in list_ports.comports() if p.vid is not None]
+    usb = [
+        p
+        for p in list_ports.comports()
+        if p.vid is not None and p.vid not in AUTOPILOT_VIDS and (p.vid, p.pid) not in AUTOPILOT_IDS
+    ]
     usb.sort(key=lambda p: (0 if (p.vid, p.pid) in ADAPTERS else 1 if p.vid == FTDI_VID else 2, p.device))
     found = [Candidate(p.device, f"{ADAPTERS.get((p.vid, p.pid), 'USB')} {p.vid:04x}:{p.pid:04x}") for p in usb]
     for pattern in filter(None, os.environ.get(PORTS_ENV, "").split(os.pathsep)):

@@ -34,7 +34,10 @@ def check_inputs(opts) -> Inputs:
     plan = plans.resolve(opts.plan)
     check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
     exclude = (endpoint.device,) if endpoint.is_serial else ()
-    return Inputs(discovery.resolve(opts.rig, opts.rig_config, exclude), plan)
+    rig = discovery.resolve(opts.rig, opts.rig_config, exclude)
+    if rig.config.port.startswith("/") and not os.path.exists(rig.config.port):
+        raise InputError(f"rig port {rig.config.port} does not exist (from {rig.source}); is the adapter plugged in?")
+    return Inputs(rig, plan)
 
 
 def check_writable(folder: Path) -> None:

@@ -98,3 +98,12 @@ def test_station_config_path_follows_xdg(monkeypatch, tmp_path):
     monkeypatch.delenv("MAVCAL_RIG_CONFIG")
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
     assert discovery.station_config_path() == tmp_path / "mavcal" / "rig.toml"
+
+
+def test_the_fcs_own_serial_port_is_not_scanned(ports):
+    master, slave = os.openpty()
+    (ports / "fc").symlink_to(os.ttyname(slave))
+    listed = [c.path for c in discovery.candidates(exclude=(str(ports / "fc"),))]
+    os.close(master)
+    os.close(slave)
+    assert str(ports / "fc") not in listed and str(ports / "one-servo") in listed

@@ -13,7 +13,7 @@ from bus_hub import BusHub
 
 from mavcal.cli import main
 from mavcal.errors import RigError
-from mavcal.rig import config
+from mavcal.rig import config, discovery
 from mavcal.rig.setup import run_setup
 from mavcal.service.simproc import run_bench
 
@@ -41,7 +41,9 @@ def _person(hub: BusHub, prompts: list[str]):
 
 
 @pytest.mark.parametrize("baud", [57600, 1_000_000])
-def test_factory_default_bus_ends_with_ids_1_to_3_and_a_config_rig_check_accepts(factory_bus, tmp_path, baud):
+def test_factory_default_bus_ends_with_ids_1_to_3_and_a_config_rig_check_accepts(
+    factory_bus, tmp_path, monkeypatch, baud
+):
     prompts: list[str] = []
     said: list[str] = []
     path = tmp_path / "station" / "rig.toml"
@@ -56,6 +58,8 @@ def test_factory_default_bus_ends_with_ids_1_to_3_and_a_config_rig_check_accepts
     cfg = config.load(path)
     assert (cfg.port, cfg.baud, list(cfg.ids())) == (factory_bus.path, baud, [3, 2, 1])
     assert main(["rig", "check", "--rig-config", str(path)]) == 0
+    monkeypatch.setenv("MAVCAL_RIG_PORTS", factory_bus.path)  # and a scan now finds it at its new baud
+    assert (discovery.resolve().config.port, discovery.resolve().config.baud) == (factory_bus.path, baud)
 
 
 def test_a_servo_that_is_not_there_is_named_and_nothing_is_written(factory_bus, tmp_path):
