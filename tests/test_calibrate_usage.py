@@ -3,6 +3,8 @@ progress line, rig or FC (nothing listens on the FC ports used here, and no rig 
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from mavcal.cli import main
@@ -18,6 +20,7 @@ from mavcal.cli import main
         (["--fc", "udp:14550", "--rig-config", "missing.toml"], "rig config missing.toml: cannot read"),
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9", "--out", "a-file/session"], "a-file is not a folder"),
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9"], "rig port /dev/ttyUSB9 does not exist"),
+        (["--sim", "--plan", "nope"], "no plan named 'nope'"),  # before the demo starts its bench
     ],
 )
 def test_usage_errors_leave_nothing_behind(tmp_path, monkeypatch, capsys, args, why):
@@ -28,3 +31,18 @@ def test_usage_errors_leave_nothing_behind(tmp_path, monkeypatch, capsys, args, 
     assert captured.out == ""
     assert len(captured.err.strip().splitlines()) == 1 and why in captured.err, captured.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+
+
+def test_rig_setup_without_answers_says_it_is_interactive(tmp_path, capsys, monkeypatch):
+    import io
+
+    master, slave = os.openpty()  # a port with nothing on it: the setup asks for the yaw servo at once
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    try:
+        code = main(["rig", "setup", "--rig", os.ttyname(slave), "--config", str(tmp_path / "rig.toml")])
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert code == 2
+    assert "rig setup is interactive" in capsys.readouterr().err
+    assert not (tmp_path / "rig.toml").exists()

@@ -63,8 +63,17 @@ def _setup(args: argparse.Namespace) -> int:
     from mavcal.rig.setup import run_setup
 
     path = args.config or discovery.station_config_path()
-    run_setup(args.rig, args.baud, path, ask=input, say=lambda line: print(line, flush=True))
+    run_setup(args.rig, args.baud, path, ask=_ask, say=lambda line: print(line, flush=True))
     return 0
+
+
+def _ask(prompt: str) -> str:
+    from mavcal.errors import InputError
+
+    try:
+        return input(prompt + " ")
+    except EOFError:
+        raise InputError("rig setup is interactive: it waits for Enter at each step, and stdin ended") from None
 
 
 def _angles(joints) -> str:

@@ -59,6 +59,8 @@ def run_setup(
     cfg = RigConfig(port=_stable_path(candidate.path), baud=baud)
     zeros = read_zero(replace(cfg, port=candidate.path), ids)
     cfg = replace(cfg, joints={a: replace(cfg.joints[a], zero=zeros[a]) for a in AXES})
+    if path.exists():
+        say(f"replacing the rig config {path}")
     path.parent.mkdir(parents=True, exist_ok=True)
     rig_config.save(cfg, path)
     say("zero pose: " + ", ".join(f"{a} {zeros[a]}" for a in AXES) + " steps")

@@ -28,16 +28,24 @@ class Inputs:
 def check_inputs(opts) -> Inputs:
     """``opts`` (CalibrateOptions) checked and resolved; InputError naming the first bad one."""
     from mavcal.mavlink_bridge.connection import parse_connection
-    from mavcal.rig import discovery, plans
+    from mavcal.rig import discovery
 
     endpoint = parse_connection(opts.fc)
-    plan = plans.resolve(opts.plan)
-    check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
+    plan = check_plan_and_out(opts)
     exclude = (endpoint.device,) if endpoint.is_serial else ()
     rig = discovery.resolve(opts.rig, opts.rig_config, exclude)
     if rig.config.port.startswith("/") and not os.path.exists(rig.config.port):
         raise InputError(f"rig port {rig.config.port} does not exist (from {rig.source}); is the adapter plugged in?")
     return Inputs(rig, plan)
+
+
+def check_plan_and_out(opts) -> Plan:
+    """The checks that need neither the FC nor the rig (the demo makes them before it starts the bench)."""
+    from mavcal.rig import plans
+
+    plan = plans.resolve(opts.plan)
+    check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
+    return plan
 
 
 def check_writable(folder: Path) -> None:
