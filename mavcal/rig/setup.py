@@ -107,7 +107,10 @@ def _assign(candidate: discovery.Candidate, axis: str, baud: int, say: Callable[
 
     lone = discovery.scan_port(candidate, ids=(1, 2, 3))
     if lone.baud is None:
-        raise RigError(f"no servo answered on {candidate.path} (IDs 1-3, any baud): is the {axis} servo powered?")
+        raise RigError(
+            f"no servo answered on {candidate.path} (IDs 1-3, any baud): is the {axis} servo connected, powered "
+            "and alone on the bus (two servos with one ID garble each other's answers)?"
+        )
     if len(lone.models) != 1:
         raise RigError(f"{lone}: connect only the {axis} servo")
     (old_id, model), new_id = next(iter(lone.models.items())), DEFAULT_IDS[axis]

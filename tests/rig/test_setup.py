@@ -62,12 +62,24 @@ def test_factory_default_bus_ends_with_ids_1_to_3_and_a_config_rig_check_accepts
     assert (discovery.resolve().config.port, discovery.resolve().config.baud) == (factory_bus.path, baud)
 
 
+def test_setup_again_moves_a_set_up_rig_to_another_baud(factory_bus, tmp_path):
+    path = tmp_path / "rig.toml"
+    run_setup(factory_bus.path, 57600, path, _person(factory_bus, []), lambda line: None)
+    prompts: list[str] = []
+    said: list[str] = []
+    run_setup(factory_bus.path, 1_000_000, path, _person(factory_bus, prompts), said.append)
+    assert "baud rate 57600 -> 1000000" in said and f"replacing the rig config {path}" in said
+    assert len(prompts) == 1 and prompts[0].startswith("Torque is off")  # only the zero pose is asked for
+    assert config.load(path).baud == 1_000_000
+    assert main(["rig", "check", "--no-motion", "--rig-config", str(path)]) == 0
+
+
 def test_a_servo_that_is_not_there_is_named_and_nothing_is_written(factory_bus, tmp_path):
     def ask(prompt: str) -> str:
         factory_bus.connect_only(*(["yaw"] if "yaw" in prompt else []))  # then nothing: pitch never comes
         return ""
 
-    with pytest.raises(RigError, match="no servo answered on .* is the pitch servo powered"):
+    with pytest.raises(RigError, match="no servo answered on .* is the pitch servo connected, powered"):
         run_setup(factory_bus.path, 57600, tmp_path / "rig.toml", ask, lambda line: None)
     assert not (tmp_path / "rig.toml").exists()
 
