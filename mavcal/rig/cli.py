@@ -2,7 +2,7 @@
 
 mavcal rig setup [--rig PORT] [--baud N]            first run: servo IDs and baud, zero pose, station rig config
 mavcal rig check [--rig PORT | --rig-config FILE]   ping, read, print joint angles, a small test motion
-mavcal rig zero --rig-config FILE                   record the present pose as zero in the config
+mavcal rig zero [--rig-config FILE]                 record the present pose as zero in the config
 (without --rig/--rig-config: the station's rig config, else the rig found on the serial ports; rig/discovery.py)
 mavcal plan show NAME|FILE [--rig-config FILE]      the plan's segments and the rig time it needs
 """
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     check.add_argument("--no-motion", action="store_true", help="only ping and read, do not move")
     check.set_defaults(func=_check)
     zero = rig_sub.add_parser("zero", help="record the present pose (torque off, set by hand) as zero")
-    zero.add_argument("--rig-config", required=True, metavar="FILE", help="rig config TOML to update")
+    zero.add_argument("--rig-config", metavar="FILE", help="rig config TOML to update (default: the station's)")
     zero.add_argument("--rig", metavar="PORT", help="serial port (overrides the config's bus.port)")
     zero.set_defaults(func=_zero)
 
@@ -115,17 +115,21 @@ def _check(args: argparse.Namespace) -> int:
 def _zero(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from mavcal.rig import config
+    from mavcal.errors import InputError
+    from mavcal.rig import config, discovery
     from mavcal.rig.config import AXES
     from mavcal.rig.setup import read_zero
 
-    cfg = config.load(args.rig_config)
+    path = args.rig_config or discovery.station_config_path()
+    if not args.rig_config and not path.exists():
+        raise InputError(f"no station rig config at {path}: run `mavcal rig setup`, or give --rig-config FILE")
+    cfg = config.load(path)
     if args.rig:
         cfg = cfg.with_port(args.rig)
     zeros = read_zero(cfg, {a: cfg.joints[a].id for a in AXES})
     joints = {a: replace(cfg.joints[a], zero=zeros[a]) for a in AXES}
-    config.save(replace(cfg, joints=joints), args.rig_config)
-    print(f"zero recorded in {args.rig_config}: " + ", ".join(f"{a} {zeros[a]}" for a in AXES))
+    config.save(replace(cfg, joints=joints), path)
+    print(f"zero recorded in {path}: " + ", ".join(f"{a} {zeros[a]}" for a in AXES))
     return 0
 
 

@@ -32,3 +32,9 @@ def test_plan_show_flags_gimbal_lock_poses(capsys):
     assert main(["plan", "show", "paper"]) == 0
     out = capsys.readouterr().out
     assert out.count("gimbal lock") == 2 + 2 * 37  # the +-90 deg pitch poses and the sphere's poles
+
+
+def test_rig_zero_without_a_config_points_to_setup(capsys):
+    assert main(["rig", "zero"]) == 2
+    err = capsys.readouterr().err
+    assert "no station rig config at" in err and "run `mavcal rig setup`" in err
