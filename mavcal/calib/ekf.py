@@ -19,9 +19,9 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.spatial.transform import Rotation
 
 from mavcal.calib.noise import NoiseReport
-from mavcal.calib.results import jsonable
 from mavcal.calib.segments import truncation_corrected
 from mavcal.conventions.frames import G0, euler_from_r_be, rotation_be
+from mavcal.conventions.jsonable import jsonable
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
 from mavcal.samples import RigLog, Series

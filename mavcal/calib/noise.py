@@ -13,7 +13,7 @@ from typing import Any
 import allantools
 import numpy as np
 
-from mavcal.calib.results import jsonable
+from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError
 
 BIAS_INSTABILITY_FACTOR = 0.664

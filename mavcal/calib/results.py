@@ -7,23 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from mavcal.conventions.jsonable import jsonable
 from mavcal.conventions.sensor_model import Affine3
-
-
-def jsonable(value: Any) -> Any:
-    """numpy arrays and scalars as plain lists and floats (inf/nan become None)."""
-    if isinstance(value, dict):
-        return {k: jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    if isinstance(value, float | np.floating):
-        v = float(value)
-        return v if np.isfinite(v) else None
-    return value
 
 
 @dataclass(frozen=True)

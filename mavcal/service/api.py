@@ -29,10 +29,11 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ConfigDict, Field
 
+from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError, MavcalError, UserAbort
 from mavcal.service.fleet import session_options
 from mavcal.service.manifest import RigSpec
-from mavcal.service.store import Store, jsonable
+from mavcal.service.store import Store
 
 PLANS = ("fast", "paper")
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}

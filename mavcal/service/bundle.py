@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError
 from mavcal.samples import RigLog
 
@@ -35,27 +36,11 @@ def new_session_dir(out: Path | None, base: Path = Path("mavcal-sessions")) -> P
     return out
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
-
-
 def write_json(path: Path, data: Any, *, fsync: bool = False) -> None:
-    """Write JSON atomically (temp file + rename), optionally fsynced (the parameter backup is)."""
+    """Write JSON (mavcal.conventions.jsonable) atomically (temp file + rename), optionally fsynced."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w") as fh:
-        json.dump(_jsonable(data), fh, indent=2, sort_keys=False)
+        json.dump(jsonable(data), fh, indent=2, sort_keys=False)
         fh.write("\n")
         if fsync:
             fh.flush()

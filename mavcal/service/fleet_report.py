@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mavcal.service.records import CalibrationRecord
 from mavcal.service.store import Store
 
 COLUMNS = (
@@ -36,8 +37,8 @@ def batch_rows(store: Store, batch: str) -> list[dict[str, Any]]:
         row: dict[str, Any] = dict.fromkeys(COLUMNS)
         row.update(batch=batch, vehicle=vehicle, rig=entry["rig"], status=entry["status"])
         if session is not None:
-            sensors = session["calibration"]["sensors"]
-            sigmas = [abs(float(s)) for fit in sensors.values() for s in (fit.get("sigma_b") or [])]
+            sensors = CalibrationRecord.from_dict(session["calibration"], f"session {session['id']}").sensors
+            sigmas = [abs(float(s)) for fit in sensors.values() for s in (fit.sigma_b or []) if s is not None]
             row.update(
                 uid=session["uid"],
                 session=session["id"],

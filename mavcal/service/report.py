@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mavcal.service.bundle import read_json
+from mavcal.service.records import CalibrationRecord
 
 
 def _png(fig) -> str:
@@ -119,17 +120,17 @@ def build_report(session: Path) -> Path:
 
     matplotlib.use("Agg")
     manifest = read_json(session / "manifest.json")
-    calibration = read_json(session / "calibration.json")
+    calibration = CalibrationRecord.read(session / "calibration.json")
     verification = read_json(session / "verification.json") if (session / "verification.json").exists() else {}
     data: dict[str, np.ndarray] = {}
     if (session / "plot_data.npz").exists():
         with np.load(session / "plot_data.npz") as z:
             data = {k: z[k] for k in z.files}
     sensor_rows = []
-    for name, s in calibration.get("sensors", {}).items():
-        sig = s.get("sigma_b") or [float("nan")] * 3
+    for name, s in calibration.sensors.items():
+        sig = s.sigma_b or [float("nan")] * 3
         sensor_rows.append(
-            [name, str(np.round(np.array(s["K"]), 5).tolist()), str(np.round(s["b"], 5)), str(np.round(sig, 6))]
+            [name, str(np.round(np.array(s.K), 5).tolist()), str(np.round(s.b, 5)), str(np.round(sig, 6))]
         )
     maneuvers = verification.get("maneuvers", [])
     man_rows = []

@@ -36,6 +36,7 @@ from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import FitInput
 from mavcal.service.inputs import Inputs, check_inputs
 from mavcal.service.phase import Phase, load_phase
+from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecord
 
 Progress = Callable[[dict], None]
 
@@ -63,31 +64,6 @@ class CalibrateOptions:
     field_intensity: float | None = None  #: local field intensity, gauss (None: keep the compass's own scale)
 
 
-@dataclass
-class SessionResult:
-    ok: bool
-    exit_code: int
-    error: str | None
-    bundle: Path
-    identity: dict = field(default_factory=dict)
-    calibration: dict = field(default_factory=dict)
-    params: dict[str, float] = field(default_factory=dict)
-    backup: dict[str, float] = field(default_factory=dict)
-    verification: dict = field(default_factory=dict)
-    restored: bool = False
-
-    def verdict(self) -> dict:
-        """What --json prints: everything but the (large) parameter backup."""
-        d = self.to_dict()
-        d.pop("backup")
-        return d
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["bundle"] = str(self.bundle)
-        return d
-
-
 class _Emitter:
     def __init__(self, progress: Progress | None, stop: threading.Event | None) -> None:
         self.progress = progress
@@ -108,13 +84,13 @@ def calibrate(
     progress: Progress | None = None,
     stop: threading.Event | None = None,
     inputs: Inputs | None = None,
-) -> SessionResult:
+) -> SessionRecord:
     """Run one calibration. Usage errors raise InputError before anything is created or opened (``inputs``:
     the options already checked); other failures come back in the result (ok False, exit_code, error);
     a user abort (Ctrl-C or ``stop``) raises, as UserAbort, after the rig and the vehicle are safe."""
     inputs = inputs or check_inputs(opts)
     bundle = new_session_dir(opts.out)
-    result = SessionResult(ok=False, exit_code=1, error=None, bundle=bundle)
+    result = SessionRecord(bundle=bundle)
     emit = _Emitter(progress, stop)
     try:
         _Session(opts, bundle, result, emit).run(inputs)
@@ -140,26 +116,27 @@ def calibrate(
     return result
 
 
-def _restored_note(result: SessionResult) -> str:
+def _restored_note(result: SessionRecord) -> str:
     return "; the vehicle's parameters were restored from the backup" if result.restored else ""
 
 
-def _write_result(bundle: Path, result: SessionResult) -> None:
+def _write_result(bundle: Path, result: SessionRecord) -> None:
     write_json(bundle / "result.json", result.verdict())
 
 
-def _write_calibration(bundle: Path, result: SessionResult, phase: str) -> None:
+def _write_calibration(bundle: Path, result: SessionRecord, phase: str) -> None:
     """calibration.json on every outcome: what was fitted and projected so far, and how the run ended
     (``outcome``: exit code, the error in full, the phase it ended in)."""
-    calibration = {"autopilot": result.identity.get("autopilot"), "sensors": {}, **result.calibration}
-    calibration["outcome"] = {"exit_code": result.exit_code, "error": result.error, "phase": phase}
+    calibration = result.calibration
+    calibration.autopilot = calibration.autopilot or result.identity.get("autopilot")
+    calibration.outcome = {"exit_code": result.exit_code, "error": result.error, "phase": phase}
     write_json(bundle / "calibration.json", calibration)
 
 
 class _Session:
     """The state of one run; methods are the phases, in the order of the module docstring."""
 
-    def __init__(self, opts: CalibrateOptions, bundle: Path, result: SessionResult, emit: _Emitter) -> None:
+    def __init__(self, opts: CalibrateOptions, bundle: Path, result: SessionRecord, emit: _Emitter) -> None:
         self.opts = opts
         self.bundle = bundle
         self.result = result
@@ -260,7 +237,7 @@ class _Session:
         self.emit("fit")
         fit = fit_phase(data, self.opts)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
-        self.result.calibration["stream_shortfalls"] = self.shortfalls
+        self.result.calibration.stream_shortfalls = self.shortfalls
         write_json(self.bundle / "calibration.json", self.result.calibration)
         return fit
 
@@ -279,11 +256,11 @@ class _Session:
             projection = replace(projection, values={**projection.values, **keep})
             validate(self.flavour, projection.values, self.backup)
         except MavcalError as exc:
-            self.result.calibration["projection"] = {"error": str(exc)}
+            self.result.calibration.projection = {"error": str(exc)}
             write_json(self.bundle / "calibration.json", self.result.calibration)
             raise
         self.result.params = projection.values
-        self.result.calibration["projection"] = {
+        self.result.calibration.projection = {
             "values": projection.values,
             "reboot": list(projection.reboot),
             "losses": [
@@ -307,7 +284,7 @@ class _Session:
         self.emit("upload")
         self.changed = True
         report = upload(vehicle, projection.values, self.bundle, current=self.backup)
-        self.result.calibration["upload"] = {
+        self.result.calibration.upload = {
             "changed": {n: list(v) for n, v in report.changed.items()},
             "rebooted": report.rebooted,
             "post_steps": list(report.post_steps),
@@ -335,7 +312,7 @@ class _Session:
 
         self.emit("verify")
         noise = noise_reports(data)
-        self.result.calibration["noise"] = {k: r.to_dict() for k, r in noise.items()}
+        self.result.calibration.noise = {k: r.to_dict() for k, r in noise.items()}
         write_json(self.bundle / "calibration.json", self.result.calibration)
         held = {**self.backup, **projection.values} if self.opts.upload else None
         verification, estimates = verify(fit, before, after, self.flavour, self.backup, held, noise)
@@ -370,7 +347,7 @@ def fit_phase(data: FitInput, opts: CalibrateOptions):
     return fit_recording(data, gravity=opts.gravity, field_intensity=opts.field_intensity)
 
 
-def calibration_json(fit, flavour: str, phase: Phase) -> dict:
+def calibration_json(fit, flavour: str, phase: Phase) -> CalibrationRecord:
     """calibration.json's sensors part (README.md documents the schema)."""
     sensors = {}
     for (sensor, inst), f in sorted(fit.fits.items()):
@@ -378,8 +355,8 @@ def calibration_json(fit, flavour: str, phase: Phase) -> dict:
         d["source"] = phase.series[(sensor, inst)].source
         if sensor == "mag" and inst in phase.compass:
             d["sampling"] = phase.compass[inst].to_dict()  # the firmware's read period and latency
-        sensors[f"{sensor}{inst}"] = d
-    return {"autopilot": flavour, "sensors": sensors, "warnings": list(fit.warnings)}
+        sensors[f"{sensor}{inst}"] = SensorRecord.from_dict(d)
+    return CalibrationRecord(autopilot=flavour, sensors=sensors, warnings=list(fit.warnings))
 
 
 def refit(session: Path) -> Path:
@@ -393,9 +370,8 @@ def refit(session: Path) -> Path:
     phase = load_phase(session, "calibration")
     fit = fit_phase(FitInput.from_phase(phase, manifest["identity"]["autopilot"], backup), opts)
     calibration = calibration_json(fit, manifest["identity"]["autopilot"], phase)
-    old = read_json(session / "calibration.json") if (session / "calibration.json").exists() else {}
-    for kept in ("projection", "upload"):
-        if kept in old:
-            calibration[kept] = old[kept]
+    if (session / "calibration.json").exists():
+        old = CalibrationRecord.read(session / "calibration.json")
+        calibration.projection, calibration.upload = old.projection, old.upload
     write_json(session / "calibration.json", calibration)
     return session / "calibration.json"

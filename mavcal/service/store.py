@@ -37,7 +37,9 @@ from sqlalchemy.orm import (
     sessionmaker,
 )
 
+from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError, VerificationError
+from mavcal.service.records import SessionRecord
 
 PENDING, RUNNING, DONE, FAILED = "pending", "running", "done", "failed"
 
@@ -199,46 +201,43 @@ class Store:
             db.flush()
             return row.id
 
-    def finish_session(self, session_id: int, result: Any) -> None:
-        """Record a SessionResult (or its ``to_dict()``): FC, per sensor fit, verification, parameters."""
-        data = result if isinstance(result, dict) else result.to_dict()
+    def finish_session(self, session_id: int, result: SessionRecord | dict) -> None:
+        """Record a SessionRecord (or its ``to_dict()``): FC, per sensor fit, verification, parameters."""
+        record = result if isinstance(result, SessionRecord) else SessionRecord.from_dict(result, "session result")
         with self._session.begin() as db:
             row = db.get(CalSession, session_id)
             if row is None:
                 raise InputError(f"no session {session_id} in the store")
-            identity = jsonable(data.get("identity") or {})
+            identity = jsonable(record.identity)
             row.finished_at = now()
-            row.ok = bool(data.get("ok"))
-            row.exit_code = data.get("exit_code")
-            row.error = data.get("error")
-            row.bundle = row.bundle if data.get("bundle") is None else str(data["bundle"])
+            row.ok = bool(record.ok)
+            row.exit_code = record.exit_code
+            row.error = record.error
+            row.bundle = row.bundle if record.bundle is None else str(record.bundle)
             row.identity = identity
-            calibration = data.get("calibration") or {}
-            row.calibration_meta = jsonable({k: v for k, v in calibration.items() if k != "sensors"})
+            meta = record.calibration.to_dict()
+            meta.pop("sensors")
+            row.calibration_meta = meta
             if identity.get("uid") is not None:
                 row.fc = self._touch_fc(db, identity, row.vehicle)
-            for sensor, fit in (calibration.get("sensors") or {}).items():
-                fit = jsonable(fit)
+            for sensor, fit in record.calibration.sensors.items():
+                details = fit.to_dict()
+                for name in ("K", "b", "sigma_K", "sigma_b"):
+                    details.pop(name)
                 row.calibrations.append(
                     Calibration(
-                        sensor=sensor,
-                        K=fit.pop("K"),
-                        b=fit.pop("b"),
-                        sigma_K=fit.pop("sigma_K", None),
-                        sigma_b=fit.pop("sigma_b", None),
-                        details=fit,
+                        sensor=sensor, K=fit.K, b=fit.b, sigma_K=fit.sigma_K, sigma_b=fit.sigma_b, details=details
                     )
                 )
-            verification = data.get("verification")
+            verification = record.verification
             if verification:
                 passed = verification.get("passed")
                 if passed is None:  # the session raises VerificationError (exit 6) when the check fails
-                    passed = data.get("exit_code") != VerificationError.exit_code
+                    passed = record.exit_code != VerificationError.exit_code
                 details = {k: v for k, v in verification.items() if k != "passed"}
                 row.verification = Verification(passed=bool(passed), details=jsonable(details))
-            for kind in ("backup", "params"):
-                values = {str(name): float(value) for name, value in (data.get(kind) or {}).items()}
-                row.parameters.append(ParameterSet(kind=kind, values=values))
+            for kind, values in (("backup", record.backup), ("params", record.params)):
+                row.parameters.append(ParameterSet(kind=kind, values={str(n): float(v) for n, v in values.items()}))
 
     def abandon_session(self, session_id: int, reason: str, exit_code: int = 130) -> None:
         """Close a session that never produced a result (interrupted, killed)."""
@@ -439,21 +438,6 @@ def _entry_dict(row: BatchEntry) -> dict[str, Any]:
         "session_id": row.session_id,
         "updated_at": _utc(row.updated_at),
     }
-
-
-def jsonable(value: Any) -> Any:
-    """numpy arrays and scalars, Paths and tuples into plain JSON types (the result may carry numpy)."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    if hasattr(value, "tolist"):
-        return jsonable(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None if math.isnan(value) else str(value)
-    if value is None or isinstance(value, bool | int | float | str):
-        return value
-    return str(value)
 
 
 def _text(value: Any) -> str | None:

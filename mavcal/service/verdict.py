@@ -17,26 +17,24 @@ def _pair(stats: dict | None) -> str:
 
 def print_verdict(result, console: Console | None = None) -> None:
     console = console or Console()
-    sensors = result.calibration.get("sensors", {})
+    sensors = result.calibration.sensors
     if sensors:
-        losses = {
-            f"{loss['sensor']}{loss['instance']}": loss
-            for loss in result.calibration.get("projection", {}).get("losses", [])
-        }
+        projection = result.calibration.projection or {}
+        losses = {f"{loss['sensor']}{loss['instance']}": loss for loss in projection.get("losses", [])}
         t = Table(title="Sensors: fitted (1-sigma), what the autopilot holds, what is lost")
         for col in ("sensor", "source", "max |K-I|", "|b|", "max 1-sigma b", "x CRB", "residual", "lost (deg)"):
             t.add_column(col)
         for name, s in sensors.items():
-            k, b = np.array(s["K"]), np.array(s["b"])
+            k, b = np.array(s.K), np.array(s.b)
             loss = losses.get(name, {})
             t.add_row(
                 name,
-                str(s.get("source", "")),
+                s.source or "",
                 _fmt(float(np.max(np.abs(k - np.eye(3))))),
                 _fmt(float(np.linalg.norm(b))),
-                _fmt(max(s.get("sigma_b") or [float("nan")]), 6),
-                _fmt(s.get("crb_ratio"), 2),
-                _fmt(s.get("residual_rms"), 5),
+                _fmt(max(s.sigma_b or [float("nan")]), 6),
+                _fmt(s.details.get("crb_ratio"), 2),
+                _fmt(s.details.get("residual_rms"), 5),
                 _fmt(loss.get("worst_deg"), 3),
             )
         console.print(t)
