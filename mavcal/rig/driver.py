@@ -6,7 +6,8 @@ velocity-based trapezoid profiles), one sync-write for the three goals, one sync
 Alert bit watched, bounded retries of lost status packets. Every failure is a RigError naming the joint.
 
 The SDK polls its serial port in a non-blocking busy loop while it waits for a reply (deps.md §2):
-our port handler gives pyserial a small read timeout, so that loop blocks in select() instead.
+our port handler gives pyserial a small read timeout, so that loop blocks in select() instead. It also
+locks the port (flock), so that nothing else of mavcal talks on a bus in use.
 All values in and out are in servo units (steps, velocity units); :mod:`mavcal.rig.runner` converts.
 """
 
@@ -99,9 +100,23 @@ class _BlockingPort(dxl.PortHandler):
         self.reply_margin_ms = reply_margin_ms
 
     def setupPort(self, cflag_baud):  # noqa: N802 (SDK name)
-        ok = super().setupPort(cflag_baud)
-        self.ser.timeout = self.read_block_s
-        return ok
+        """The SDK's setupPort, but the port is locked for this process (flock: a rig scan or a second
+        session gets "could not exclusively lock" instead of talking into a running rig's bus), and a baud
+        change keeps the open port (and its lock) instead of reopening it."""
+        if self.is_open:
+            self.ser.baudrate = self.baudrate
+        else:
+            self.ser = serial.Serial(
+                port=self.port_name,
+                baudrate=self.baudrate,
+                bytesize=serial.EIGHTBITS,
+                timeout=self.read_block_s,
+                exclusive=True,
+            )
+            self.is_open = True
+        self.ser.reset_input_buffer()
+        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
+        return True
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
         self.packet_start_time = self.getCurrentTime()

@@ -107,3 +107,17 @@ def test_the_fcs_own_serial_port_is_not_scanned(ports):
     os.close(master)
     os.close(slave)
     assert str(ports / "fc") not in listed and str(ports / "one-servo") in listed
+
+
+def test_a_bus_in_use_is_not_pinged_and_a_second_user_is_refused(ports, tmp_path):
+    from mavcal.errors import RigError
+    from mavcal.rig.config import RigConfig
+    from mavcal.rig.runner import Rig
+
+    with run_bench(workdir=tmp_path, serial_link=ports / "bench-rig"):
+        with Rig(RigConfig(port=str(ports / "bench-rig"))) as rig:  # a calibration running on it
+            scans = {Path(s.candidate.path).name: s for s in discovery.scan()}
+            with pytest.raises(RigError, match="cannot open the servo bus .*lock"):
+                Rig(RigConfig(port=str(ports / "bench-rig"))).open()
+            rig.close(park=False)
+    assert "lock" in scans["bench-rig"].error and not scans["bench-rig"].is_rig
