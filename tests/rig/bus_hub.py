@@ -4,8 +4,8 @@ Factory servos are all ID 1: three on one bus cannot be told apart, so a person 
 time. To test that, each servo here is its own `dxl_emu.py --pty --ids 1 --check-baud` process (the
 independent emulator, nothing of mavcal.sim) and the hub is the wire: the host opens :attr:`BusHub.path`,
 what it sends goes to every plugged servo at the host's termios speed (a servo at another Baud Rate(8)
-hears nothing), and a sync read's status packets come back in its ID order, as servos on a real bus
-wait for their turn. Not modelled: two servos answering at once (a collision garbles both on a wire).
+hears nothing), a sync read's status packets come back in its ID order, as servos on a real bus wait
+for their turn, and two servos answering as one ID collide: the host gets garbage, as on a wire.
 """
 
 from __future__ import annotations
@@ -16,11 +16,13 @@ import subprocess
 import sys
 import termios
 import threading
+import time
 import tty
 from pathlib import Path
 
 DXL_EMU = Path(__file__).resolve().parents[2] / ".." / "shared" / "sitl" / "dxl_emu.py"
 SYNC_READ = 0x82
+WINDOW_S = 0.005  #: how long the hub waits for the other servos' replies to one request
 
 
 def _packets(buf: bytearray) -> list[bytes]:
@@ -57,8 +59,10 @@ class BusHub:
         tty.setraw(self._slave)
         self.path = os.ttyname(self._slave)
         self.plugged: set[str] = set()
-        self._order: list[int] = []  #: IDs whose replies the last request expects, in bus order
-        self._held: dict[int, bytes] = {}
+        self._order: list[int] = []  #: a sync read's IDs, in the order they answer
+        self._listeners: set[str] = set()  #: the servos that heard the last request
+        self._replies: list[tuple[str, bytes]] = []
+        self._deadline: float | None = None  #: when the replies to the last request are all in
         self._stop_r, self._stop_w = os.pipe()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
@@ -83,7 +87,8 @@ class BusHub:
         host, servos = bytearray(), {name: bytearray() for name in self._fds}
         by_fd = {fd: name for name, fd in self._fds.items()}
         while True:
-            ready, _, _ = select.select([self._master, self._stop_r, *by_fd], [], [])
+            wait = None if self._deadline is None else max(0.0, self._deadline - time.monotonic())
+            ready, _, _ = select.select([self._master, self._stop_r, *by_fd], [], [], wait)
             if self._stop_r in ready:
                 return
             if self._master in ready:
@@ -96,25 +101,33 @@ class BusHub:
                     termios.tcsetattr(self._fds[name], termios.TCSANOW, attrs)
                     os.write(self._fds[name], data)
                 for request in _packets(host):
-                    self._expect(request)
+                    self._flush()
+                    self._order = list(request[12:-2]) if request[7] == SYNC_READ else []
+                    self._listeners = set(self.plugged)
             for fd in ready:
                 if fd in by_fd:
-                    servos[by_fd[fd]] += os.read(fd, 4096)
-                    if by_fd[fd] in self.plugged:
-                        for reply in _packets(servos[by_fd[fd]]):
-                            self._deliver(reply)
-                    servos[by_fd[fd]].clear()
+                    name = by_fd[fd]
+                    servos[name] += os.read(fd, 4096)
+                    for reply in _packets(servos[name]) if name in self._listeners else []:
+                        self._replies.append((name, reply))
+                        self._deadline = self._deadline or time.monotonic() + WINDOW_S
+                    servos[name].clear()
+            answered = {name for name, _ in self._replies}
+            if self._deadline is not None and (answered >= self._listeners or time.monotonic() >= self._deadline):
+                self._flush()
 
-    def _expect(self, request: bytes) -> None:
-        self._order = list(request[12:-2]) if request[7] == SYNC_READ else []
-        self._held = {}
-
-    def _deliver(self, reply: bytes) -> None:
-        """A sync read's replies in its ID order (a servo whose turn never comes holds up the rest, as on
-        a bus); anything else as it comes."""
-        if reply[4] not in self._order:
-            os.write(self._master, reply)
-            return
-        self._held[reply[4]] = reply
-        while self._order and self._order[0] in self._held:
-            os.write(self._master, self._held.pop(self._order.pop(0)))
+    def _flush(self) -> None:
+        """The replies to one request onto the wire: two with one ID collide (garbled, as on a wire), a sync
+        read's come in its ID order and stop where one is missing (the next servo waits for its turn)."""
+        by_id: dict[int, list[bytes]] = {}
+        for _name, reply in self._replies:
+            by_id.setdefault(reply[4], []).append(reply)
+        if self._order:
+            for dxl_id in self._order:
+                if len(by_id.get(dxl_id, [])) != 1:
+                    break
+                os.write(self._master, by_id[dxl_id][0])
+        else:
+            for replies in by_id.values():
+                os.write(self._master, replies[0] if len(replies) == 1 else bytes(b ^ 0x5A for b in replies[0]))
+        self._replies, self._deadline = [], None

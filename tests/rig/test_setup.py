@@ -74,6 +74,16 @@ def test_setup_again_moves_a_set_up_rig_to_another_baud(factory_bus, tmp_path):
     assert main(["rig", "check", "--no-motion", "--rig-config", str(path)]) == 0
 
 
+def test_two_factory_servos_at_once_collide_and_setup_says_to_connect_one(factory_bus, tmp_path):
+    def ask(prompt: str) -> str:
+        factory_bus.connect_only("yaw", "pitch")  # both still ID 1: their answers garble each other
+        return ""
+
+    with pytest.raises(RigError, match="is the yaw servo connected, powered and alone on the bus"):
+        run_setup(factory_bus.path, 57600, tmp_path / "rig.toml", ask, lambda line: None)
+    assert not (tmp_path / "rig.toml").exists()
+
+
 def test_a_servo_that_is_not_there_is_named_and_nothing_is_written(factory_bus, tmp_path):
     def ask(prompt: str) -> str:
         factory_bus.connect_only(*(["yaw"] if "yaw" in prompt else []))  # then nothing: pitch never comes
