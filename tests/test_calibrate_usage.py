@@ -21,6 +21,8 @@ from mavcal.cli import main
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9", "--out", "a-file/session"], "a-file is not a folder"),
         (["--fc", "udp:14550", "--rig", "/dev/ttyUSB9"], "rig port /dev/ttyUSB9 does not exist"),
         (["--sim", "--plan", "nope"], "no plan named 'nope'"),  # before the demo starts its bench
+        (["--sim", "--gravity", "980.665"], "gravity 980.665 m/s² is not one found on Earth's surface"),
+        (["--fc", "udp:14550", "--field-intensity", "48.5"], "field intensity 48.5 gauss is not one found"),
     ],
 )
 def test_usage_errors_leave_nothing_behind(tmp_path, monkeypatch, capsys, args, why):

@@ -59,7 +59,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     import contextlib
 
     from mavcal.errors import InputError
-    from mavcal.service.inputs import check_inputs, check_plan_and_out
+    from mavcal.service.inputs import check_inputs, check_options
     from mavcal.service.progress import ConsoleProgress
     from mavcal.service.session import CalibrateOptions, calibrate
     from mavcal.service.verdict import print_verdict
@@ -78,7 +78,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         gravity=args.gravity,
         field_intensity=args.field_intensity,
     )
-    check_plan_and_out(opts)
+    check_options(opts)
     with contextlib.ExitStack() as stack:
         if args.sim:
             from mavcal.service.simproc import run_bench

@@ -1,8 +1,9 @@
 """Everything `calibrate` is given, checked before a session folder, a progress line, the rig or the FC.
 
 A usage error (a connection string that does not parse, an unknown plan, an output folder that cannot
-be written, a bad rig config, no rig or two) is an InputError (exit 2) and leaves nothing behind. The
-rig comes last: finding it is the only check that opens serial ports.
+be written, a local gravity or field intensity not found on Earth, a bad rig config, no rig or two) is
+an InputError (exit 2) and leaves nothing behind. The rig comes last: finding it is the only check that
+opens serial ports.
 """
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ from mavcal.rig.plans import Plan
 
 #: Where sessions go when --out is not given (relative to the working directory).
 SESSIONS_DIR = Path("mavcal-sessions")
+#: Local gravity and field intensity on Earth's surface (9.76-9.83 m/s², 0.22-0.67 gauss), with a margin:
+#: a value outside is a typo (cm/s², nT, microtesla) that would scale every accelerometer or compass.
+GRAVITY_RANGE = (9.7, 9.9)
+FIELD_RANGE = (0.2, 0.7)
 
 
 @dataclass(frozen=True)
@@ -31,7 +36,7 @@ def check_inputs(opts) -> Inputs:
     from mavcal.rig import discovery
 
     endpoint = parse_connection(opts.fc)
-    plan = check_plan_and_out(opts)
+    plan = check_options(opts)
     exclude = (endpoint.device,) if endpoint.is_serial else ()
     rig = discovery.resolve(opts.rig, opts.rig_config, exclude)
     if rig.config.port.startswith("/") and not os.path.exists(rig.config.port):
@@ -39,12 +44,18 @@ def check_inputs(opts) -> Inputs:
     return Inputs(rig, plan)
 
 
-def check_plan_and_out(opts) -> Plan:
+def check_options(opts) -> Plan:
     """The checks that need neither the FC nor the rig (the demo makes them before it starts the bench)."""
     from mavcal.rig import plans
 
     plan = plans.resolve(opts.plan)
     check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
+    for name, value, (lo, hi), unit in (
+        ("gravity", opts.gravity, GRAVITY_RANGE, "m/s²"),
+        ("field intensity", opts.field_intensity, FIELD_RANGE, "gauss"),
+    ):
+        if value is not None and not lo <= value <= hi:
+            raise InputError(f"{name} {value} {unit} is not one found on Earth's surface ({lo}..{hi} {unit})")
     return plan
 
 
