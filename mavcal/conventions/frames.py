@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-#: Standard gravity, the g of MAVLink's mg units (ArduPilot's GRAVITY_MSS).
-G0 = 9.80665
+from mavcal.conventions.constants import G0
 
 
 def rotation_be(euler: np.ndarray) -> Rotation:

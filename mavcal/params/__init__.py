@@ -35,6 +35,8 @@ _WHERE = {
     "validate": "validate",
 }
 __all__ = sorted(_WHERE)
+#: The autopilots mavcal knows (autopilot.AUTOPILOTS), here without importing them, for `mavcal --help`.
+AUTOPILOT_NAMES = ("ardupilot", "px4")
 
 
 def __getattr__(name: str):

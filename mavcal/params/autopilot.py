@@ -89,7 +89,7 @@ class Autopilot(Protocol):
         ...
 
 
-AUTOPILOTS: dict[str, Autopilot] = {"ardupilot": ardupilot.ArduPilot(), "px4": px4.PX4()}
+AUTOPILOTS: dict[str, Autopilot] = {ap.name: ap for ap in (ardupilot.ArduPilot(), px4.PX4())}
 
 
 def autopilot(name: str) -> Autopilot:

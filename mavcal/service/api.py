@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import io
 import secrets
 import threading
@@ -27,10 +28,11 @@ from fastapi import Path as PathParam
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field, create_model
 
 from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError, MavcalError, UserAbort
+from mavcal.service import options
 from mavcal.service.fleet import session_options
 from mavcal.service.manifest import RigSpec
 from mavcal.service.store import Store
@@ -40,20 +42,29 @@ PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json"
 BEARER = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
 
-class JobRequest(BaseModel):
-    """Start a calibration of the board mounted on ``rig``."""
+def _job_field(f: dataclasses.Field) -> tuple[Any, Any]:
+    """A session option (mavcal.service.options) as a pydantic field: its type, default, range and help."""
+    spec, kind = f.metadata["spec"], options.kind(f)
+    if kind is dict:
+        return dict[str, float], Field(default_factory=dict, description=spec.help)
+    annotation: Any = Literal[spec.choices] if spec.choices else kind
+    default = None if f.default is dataclasses.MISSING else f.default
+    if default is None:
+        annotation = annotation | None
+    bounds = {k: getattr(spec, k) for k in ("gt", "ge", "lt") if getattr(spec, k) is not None}
+    return annotation, Field(default, description=spec.help, **bounds)
 
-    model_config = ConfigDict(extra="forbid")
-    rig: str = Field(min_length=1, description="a rig of this station (GET /rigs)")
-    vehicle: str | None = Field(None, max_length=200, description="a name to record with the session")
-    fc: str | None = Field(None, description="FC connection, default the rig's own (e.g. udpin:127.0.0.1:14550)")
-    plan: str = Field("fast", description="fast | paper | a plan file on the server")
-    autopilot: Literal["auto", "ardupilot", "px4"] = "auto"
-    upload: bool = True
-    expected_uid: int | None = Field(None, ge=0, lt=2**64)
-    thresholds: dict[str, float] = Field(default_factory=dict, description="acceptance thresholds")
-    gravity: float | None = Field(None, gt=0, description="local gravity, m/s² (default: standard)")
-    field_intensity: float | None = Field(None, gt=0, description="local field, gauss (default: the compass's)")
+
+#: Start a calibration of the board mounted on ``rig``: the rig, a name for the record, and the session's
+#: options an API caller may set (``fc`` left out: the rig's own link).
+JobRequest = create_model(
+    "JobRequest",
+    __config__=ConfigDict(extra="forbid"),
+    __doc__="Start a calibration of the board mounted on ``rig``.",
+    rig=(str, Field(min_length=1, description="a rig of this station (GET /rigs)")),
+    vehicle=(str | None, Field(None, max_length=200, description="a name to record with the session")),
+    **{f.name: _job_field(f) for f in options.options("api")},
+)
 
 
 @dataclass
@@ -149,23 +160,13 @@ class JobBoard:
 
     def _run(self, job: Job, rig: RigSpec, request: JobRequest) -> None:
         job.status = "running"
-        options = session_options(
-            rig,
-            fc=request.fc,
-            plan=request.plan,
-            autopilot=request.autopilot,
-            upload=request.upload,
-            out=self.out / f"job-{job.id}-s{job.session_id}",
-            expected_uid=request.expected_uid,
-            thresholds=request.thresholds,
-            gravity=request.gravity,
-            field_intensity=request.field_intensity,
-        )
+        given = {f.name: getattr(request, f.name) for f in options.options("api")}
+        opts = session_options(rig, out=self.out / f"job-{job.id}-s{job.session_id}", **given)
         calibrate = self._calibrate
         if calibrate is None:
             from mavcal.service.session import calibrate
         try:
-            result = calibrate(options, progress=lambda e: job.events.append(jsonable(e)), stop=job.stop)
+            result = calibrate(opts, progress=lambda e: job.events.append(jsonable(e)), stop=job.stop)
         except UserAbort as exc:
             job.error = str(exc) or "cancelled"
             self.store.abandon_session(job.session_id, f"cancelled: {job.error}")

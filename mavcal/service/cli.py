@@ -3,38 +3,98 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
+from mavcal.params import AUTOPILOT_NAMES
+from mavcal.service import options
+
+#: calibrate's own flags, not session options: how to run and what to print
+CLI_ONLY = ("sim", "quiet", "json", "truth", "seed", "speedup", "flavour")
+
 
 def _add_calibrate_options(p: argparse.ArgumentParser, *, demo: bool) -> None:
+    """The session's options from their one definition (mavcal.service.options), then the CLI's own."""
+    groups: dict[str, argparse._MutuallyExclusiveGroup] = {}
+    for f in options.options("cli"):
+        spec, kind = f.metadata["spec"], options.kind(f)
+        if demo and f.name == "fc":
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if spec.exclusive and spec.exclusive not in groups:
+            groups[spec.exclusive] = p.add_mutually_exclusive_group()
+        where = groups[spec.exclusive] if spec.exclusive else p
+        if kind is bool:
+            pair = p.add_mutually_exclusive_group()
+            pair.add_argument(flag, dest=f.name, action="store_true", default=f.default, help=spec.help)
+            negative = flag.replace("--", "--no-", 1)
+            pair.add_argument(negative, dest=f.name, action="store_false", help=f"the opposite of {flag}")
+        elif kind is dict:
+            where.add_argument(
+                flag.removesuffix("s"), dest=f.name, action="append", type=_pair(f), metavar="NAME=VALUE",
+                help=spec.help + " (repeatable)",
+            )  # fmt: skip
+        else:
+            default = None if f.default is dataclasses.MISSING else f.default
+            where.add_argument(flag, type=_value(f, kind), default=default, choices=spec.choices, help=spec.help)
     if not demo:
-        p.add_argument("--fc", help="FC connection: udp:14550, udpin:H:P, udpout:H:P, tcp:H:P, /dev/ttyACM0,115200")
         p.add_argument("--sim", action="store_true", help="start the virtual bench and calibrate it (the demo)")
-    p.add_argument("--fc-sysid", type=int, help="MAVLink system id of the vehicle when several answer")
-    rig = p.add_mutually_exclusive_group()
-    rig.add_argument("--rig", help="rig serial port (e.g. /dev/ttyUSB0) with the default rig config")
-    rig.add_argument("--rig-config", type=Path, help="rig config TOML (see README)")
-    p.add_argument("--plan", default="fast", help="fast (default), paper, or a plan file")
-    p.add_argument("--autopilot", choices=["auto", "ardupilot", "px4"], default="auto")
-    up = p.add_mutually_exclusive_group()
-    up.add_argument("--upload", dest="upload", action="store_true", default=True, help="upload the result (default)")
-    up.add_argument("--no-upload", dest="upload", action="store_false", help="fit and verify, change nothing")
-    p.add_argument("--out", type=Path, help="session folder (default: a new one under ./mavcal-sessions)")
-    p.add_argument("--gravity", type=float, default=9.80665, help="local gravity, m/s² (default: standard)")
-    p.add_argument(
-        "--field-intensity",
-        type=float,
-        help="local magnetic field intensity, gauss (default: keep the compass's scale)",
-    )
     p.add_argument("--quiet", action="store_true", help="no progress, only the verdict")
     p.add_argument("--json", action="store_true", help="print the verdict as JSON")
     bench = p.add_argument_group("virtual bench (with --sim / demo)")
     bench.add_argument("--truth", type=Path, help="the bench's truth file")
     bench.add_argument("--seed", type=int, help="draw the bench's sensor errors from this seed")
     bench.add_argument("--speedup", type=float, default=5.0, help="bench clock speed-up (default 5)")
-    bench.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot")
+    bench.add_argument("--flavour", choices=AUTOPILOT_NAMES, default="ardupilot")
+
+
+def _value(f: dataclasses.Field, kind: type):
+    """An argparse type: the text as ``kind`` (integers also in hex), checked against the option's range."""
+
+    def parse(text: str):
+        try:
+            value = int(text, 0) if kind is int else kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if kind in (int, float):
+            _check(f, value)
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _pair(f: dataclasses.Field):
+    def parse(text: str) -> tuple[str, float]:
+        name, _, number = text.partition("=")
+        try:
+            value = float(number)
+        except ValueError:
+            value = None
+        if not name.strip() or value is None:
+            raise argparse.ArgumentTypeError(f"expected NAME=NUMBER, got {text!r}")
+        return name.strip(), value
+
+    return parse
+
+
+def _check(f: dataclasses.Field, value) -> None:
+    from mavcal.errors import InputError
+
+    try:
+        f.metadata["spec"].check(f.name, value, "--")
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc).replace("--.", "", 1)) from None
+
+
+def calibrate_options(args: argparse.Namespace) -> options.CalibrateOptions:
+    """The session's options from parsed flags (every CLI option by its name)."""
+    given = {f.name: getattr(args, f.name) for f in options.options("cli") if hasattr(args, f.name)}
+    given["fc"] = given.get("fc") or ""
+    given["thresholds"] = dict(given.get("thresholds") or [])
+    return options.CalibrateOptions(**given)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,23 +121,12 @@ def _calibrate(args: argparse.Namespace) -> int:
     from mavcal.errors import InputError
     from mavcal.service.inputs import check_inputs, check_options
     from mavcal.service.progress import ConsoleProgress
-    from mavcal.service.session import CalibrateOptions, calibrate
+    from mavcal.service.session import calibrate
     from mavcal.service.verdict import print_verdict
 
     if not args.sim and not args.fc:
         raise InputError("--fc is required (e.g. --fc udp:14550), or --sim for the virtual bench")
-    opts = CalibrateOptions(
-        fc=args.fc or "",
-        rig=args.rig,
-        rig_config=args.rig_config,
-        plan=args.plan,
-        autopilot=args.autopilot,
-        upload=args.upload,
-        out=args.out,
-        fc_sysid=args.fc_sysid,
-        gravity=args.gravity,
-        field_intensity=args.field_intensity,
-    )
+    opts = calibrate_options(args)
     check_options(opts)
     with contextlib.ExitStack() as stack:
         if args.sim:

@@ -22,6 +22,7 @@ from typing import Any
 
 from mavcal.errors import InputError, LinkError, MavcalError, UserAbort
 from mavcal.service.manifest import Manifest, RigSpec, VehicleSpec
+from mavcal.service.options import CalibrateOptions
 from mavcal.service.store import DONE, FAILED, PENDING, RUNNING, Store
 
 Operator = Callable[[RigSpec, VehicleSpec], None]  #: "mount this vehicle on this rig" (may block)
@@ -41,36 +42,11 @@ class VehicleOutcome:
     resumed: bool = False  #: finished in an earlier run of the batch, not redone
 
 
-def session_options(
-    rig: RigSpec,
-    *,
-    fc: str | None = None,
-    plan: str = "fast",
-    autopilot: str = "auto",
-    upload: bool = True,
-    out: Path | None = None,
-    expected_uid: int | None = None,
-    thresholds: dict[str, float] | None = None,
-    gravity: float | None = None,
-    field_intensity: float | None = None,
-):
-    """The single session's options for a board on ``rig`` (shared by the fleet runner and the API);
-    ``gravity`` and ``field_intensity`` are the station's local values, None for the session's defaults."""
-    from mavcal.service.session import CalibrateOptions
-
-    local = {"gravity": gravity, "field_intensity": field_intensity}
-    return CalibrateOptions(
-        fc=fc or rig.fc,
-        rig=rig.port,
-        rig_config=rig.config,
-        plan=plan,
-        autopilot=autopilot,
-        upload=upload,
-        out=out,
-        expected_uid=expected_uid,
-        thresholds=dict(thresholds or {}),
-        **{key: value for key, value in local.items() if value is not None},
-    )
+def session_options(rig: RigSpec, *, out: Path | None = None, **given: Any) -> CalibrateOptions:
+    """The single session's options for a board on ``rig`` (shared by the fleet runner and the API):
+    ``given`` by their names in mavcal.service.options, None for the session's default (``fc``: the rig's)."""
+    given = {name: value for name, value in given.items() if value is not None}
+    return CalibrateOptions(**{"fc": rig.fc, **given}, rig=rig.port, rig_config=rig.config, out=out)
 
 
 def wait_for_fc(
@@ -290,18 +266,7 @@ class BatchRunner:
             bundle=str(out),
         )
         self.store.set_entry(self.batch, vehicle.name, RUNNING, session_id=session_id)
-        options = session_options(
-            rig,
-            fc=connection,
-            plan=batch.plan,
-            autopilot=vehicle.autopilot,
-            upload=batch.upload,
-            out=out,
-            expected_uid=vehicle.uid,
-            thresholds=batch.thresholds,
-            gravity=batch.gravity,
-            field_intensity=batch.field_intensity,
-        )
+        options = session_options(rig, out=out, **batch.session_options(), **vehicle.session_options())
         calibrate = self._calibrate or _real_calibrate()
         try:
             result = calibrate(options, progress=lambda e: self._emit(rig, vehicle, e), stop=self.stop)

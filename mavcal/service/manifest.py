@@ -29,7 +29,9 @@ Schema (every key not marked optional is required; unknown keys are refused so t
     rig = "rig-a"                   # optional, pin to a rig; unpinned vehicles go to whichever rig is free
     connection = "udpin:..."        # optional, overrides the rig's fc link for this vehicle
 
-Relative paths are resolved against the manifest's folder.
+Relative paths are resolved against the manifest's folder. The session's options among these keys
+(plan, upload, thresholds, gravity, field_intensity; a vehicle's uid, autopilot, connection) are defined
+once in mavcal.service.options and checked by it.
 """
 
 from __future__ import annotations
@@ -40,9 +42,12 @@ from pathlib import Path
 from typing import Any
 
 from mavcal.errors import InputError
+from mavcal.service import options
 
-AUTOPILOTS = ("auto", "ardupilot", "px4")
 MOUNT_MODES = ("detect", "prompt")
+#: the keys of [batch] and [[vehicles]] that are not session options
+BATCH_OWN = ("name", "store", "out", "mount", "detect_timeout")
+VEHICLE_OWN = ("name", "rig")
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,10 @@ class VehicleSpec:
     rig: str | None = None
     connection: str | None = None
 
+    def session_options(self) -> dict[str, Any]:
+        """This vehicle's session options by their names in mavcal.service.options (None: the default)."""
+        return {f.name: getattr(self, options.manifest_key(f)) for f in options.options("vehicle")}
+
 
 @dataclass(frozen=True)
 class BatchOptions:
@@ -74,6 +83,10 @@ class BatchOptions:
     thresholds: dict[str, float] = field(default_factory=dict)
     gravity: float | None = None
     field_intensity: float | None = None
+
+    def session_options(self) -> dict[str, Any]:
+        """The batch's session options by their names in mavcal.service.options (None: the default)."""
+        return {f.name: getattr(self, f.name) for f in options.options("batch")}
 
 
 @dataclass(frozen=True)
@@ -133,13 +146,8 @@ def resolve_store_url(url: str, base: Path) -> str:
 
 def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
     where = f"{path}: batch"
-    allowed = {"name", "plan", "upload", "store", "out", "mount", "detect_timeout", "thresholds"}
-    _only(table, allowed | {"gravity", "field_intensity"}, where)
+    _only(table, set(BATCH_OWN) | {options.manifest_key(f) for f in options.options("batch")}, where)
     base = path.parent
-    thresholds = _get(table, "thresholds", dict, where, {})
-    for key, value in thresholds.items():
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise InputError(f"{where}.thresholds.{key}: expected a number, got {value!r}")
     mount = _get(table, "mount", str, where, "detect")
     if mount not in MOUNT_MODES:
         raise InputError(f"{where}.mount: expected one of {', '.join(MOUNT_MODES)}, got {mount!r}")
@@ -147,17 +155,13 @@ def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
     if timeout <= 0:
         raise InputError(f"{where}.detect_timeout: must be positive, got {timeout}")
     store = _get(table, "store", str, where, "sqlite:///fleet.db")
-    local = {key: _positive(table, key, where) for key in ("gravity", "field_intensity")}
     return BatchOptions(
         name=_get(table, "name", str, where, path.stem),
         store=resolve_store_url(store, base),
         out=base / _get(table, "out", str, where, "sessions"),
-        plan=_get(table, "plan", str, where, "fast"),
-        upload=_get(table, "upload", bool, where, True),
         mount=mount,
         detect_timeout=timeout,
-        thresholds={k: float(v) for k, v in thresholds.items()},
-        **local,
+        **_session_options(table, "batch", where),
     )
 
 
@@ -180,20 +184,35 @@ def _parse_rig(item: Any, where: str, base: Path) -> RigSpec:
 def _parse_vehicle(item: Any, where: str) -> VehicleSpec:
     if not isinstance(item, dict):
         raise InputError(f"{where}: expected a table, got {item!r}")
-    _only(item, {"name", "uid", "autopilot", "rig", "connection"}, where)
-    uid = _get(item, "uid", int, where, None)
-    if uid is not None and uid < 0:
-        raise InputError(f"{where}.uid: must not be negative, got {uid}")
-    autopilot = _get(item, "autopilot", str, where, "auto")
-    if autopilot not in AUTOPILOTS:
-        raise InputError(f"{where}.autopilot: expected one of {', '.join(AUTOPILOTS)}, got {autopilot!r}")
-    return VehicleSpec(
-        name=_get(item, "name", str, where),
-        uid=uid,
-        autopilot=autopilot,
-        rig=_get(item, "rig", str, where, None),
-        connection=_get(item, "connection", str, where, None),
-    )
+    _only(item, set(VEHICLE_OWN) | {options.manifest_key(f) for f in options.options("vehicle")}, where)
+    given = {options.manifest_key(f): v for f, v in _given(item, "vehicle", where).items()}
+    return VehicleSpec(name=_get(item, "name", str, where), rig=_get(item, "rig", str, where, None), **given)
+
+
+def _given(table: dict[str, Any], surface: str, where: str) -> dict[Any, Any]:
+    """The session options of ``surface`` that ``table`` gives, typed and checked (mavcal.service.options)."""
+    found = {}
+    for f in options.options(surface):
+        key, kind = options.manifest_key(f), options.kind(f)
+        if key not in table:
+            continue
+        value = _get(table, key, (int, float) if kind is float else kind, where)
+        if kind is dict:
+            for name, number in value.items():
+                if isinstance(number, bool) or not isinstance(number, int | float):
+                    raise InputError(f"{where}.{key}.{name}: expected a number, got {number!r}")
+            value = {name: float(number) for name, number in value.items()}
+        elif kind in (int, float):
+            options.spec(f.name).check(key, value, where)
+            value = kind(value)
+        else:
+            options.spec(f.name).check(key, value, where)
+        found[f] = value
+    return found
+
+
+def _session_options(table: dict[str, Any], surface: str, where: str) -> dict[str, Any]:
+    return {f.name: value for f, value in _given(table, surface, where).items()}
 
 
 _REQUIRED = object()
@@ -212,13 +231,6 @@ def _get(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: 
     if isinstance(value, str) and not value.strip():
         raise InputError(f"{where}.{key}: must not be empty")
     return value
-
-
-def _positive(table: dict[str, Any], key: str, where: str) -> float | None:
-    value = _get(table, key, (int, float), where, None)
-    if value is not None and not value > 0:
-        raise InputError(f"{where}.{key}: must be positive, got {value}")
-    return None if value is None else float(value)
 
 
 def _table(data: dict[str, Any], key: str, path: Path) -> dict[str, Any]:

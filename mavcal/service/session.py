@@ -18,14 +18,13 @@ import datetime as dt
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mavcal import __version__
-from mavcal.conventions.frames import G0
 from mavcal.errors import (
     LinkError,
     MavcalError,
@@ -35,6 +34,7 @@ from mavcal.errors import (
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import FitInput
 from mavcal.service.inputs import Inputs, check_inputs
+from mavcal.service.options import CalibrateOptions
 from mavcal.service.phase import Phase, load_phase
 from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecord
 
@@ -46,22 +46,6 @@ RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
 LINK_TIMEOUT_S = 3.5
 #: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
 DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
-
-
-@dataclass
-class CalibrateOptions:
-    fc: str
-    rig: str | None = None
-    rig_config: Path | None = None
-    plan: str = "fast"
-    autopilot: str = "auto"
-    upload: bool = True
-    out: Path | None = None
-    fc_sysid: int | None = None
-    expected_uid: int | None = None
-    thresholds: dict[str, float] = field(default_factory=dict)
-    gravity: float = G0  #: local gravity magnitude, m/s² (the autopilots assume standard gravity)
-    field_intensity: float | None = None  #: local field intensity, gauss (None: keep the compass's own scale)
 
 
 class _Emitter:

@@ -1,0 +1,113 @@
+"""The calibrate options, defined once: the session's CalibrateOptions, and from its fields the
+`mavcal calibrate` flags, the HTTP API's JobRequest and the fleet manifest's keys.
+
+Each field says what it means (``help``), what it accepts (``choices``, a range) and where it can be
+set (``surfaces``): "cli", "api", "batch" (the manifest's [batch] table) or "vehicle" (a [[vehicles]]
+table, under ``manifest_key`` where the manifest names it differently). In the API and the manifest an
+option left out means the session's default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mavcal.conventions.constants import G0
+from mavcal.errors import InputError
+from mavcal.params import AUTOPILOT_NAMES
+
+SURFACES = ("cli", "api", "batch", "vehicle")
+
+
+@dataclass(frozen=True)
+class Spec:
+    help: str
+    surfaces: tuple[str, ...]
+    choices: tuple[str, ...] | None = None
+    gt: float | None = None  #: the value must be above this
+    ge: float | None = None
+    lt: float | None = None
+    manifest_key: str | None = None
+    exclusive: str | None = None  #: options sharing this name are given one at a time (the rig)
+
+    def check(self, name: str, value: Any, where: str) -> None:
+        """InputError naming ``where``.``name`` for a value outside the choices or the range."""
+        if self.choices is not None and value not in self.choices:
+            raise InputError(f"{where}.{name}: expected one of {', '.join(self.choices)}, got {value!r}")
+        for bound, ok, words in ((self.gt, lambda b: value > b, "above"), (self.ge, lambda b: value >= b, "at least")):
+            if bound is not None and not ok(bound):
+                raise InputError(f"{where}.{name}: must be {words} {bound:g}, got {value}")
+        if self.lt is not None and not value < self.lt:
+            raise InputError(f"{where}.{name}: must be below {self.lt:g}, got {value}")
+
+
+def _option(default: Any = None, *, factory: Any = None, **spec: Any) -> Any:
+    """A CalibrateOptions field with its Spec (``default=dataclasses.MISSING``: required)."""
+    meta = {"spec": Spec(**spec)}
+    return field(default_factory=factory, metadata=meta) if factory else field(default=default, metadata=meta)
+
+
+@dataclass
+class CalibrateOptions:
+    fc: str = _option(
+        dataclasses.MISSING, help="FC connection: udp:14550, udpin:H:P, udpout:H:P, tcp:H:P, /dev/ttyACM0,115200",
+        surfaces=("cli", "api", "vehicle"), manifest_key="connection",
+    )  # fmt: skip
+    rig: str | None = _option(
+        help="rig serial port (e.g. /dev/ttyUSB0) with the default rig config", surfaces=("cli",), exclusive="rig"
+    )
+    rig_config: Path | None = _option(help="rig config TOML (see README)", surfaces=("cli",), exclusive="rig")
+    plan: str = _option("fast", help="fast (default), paper, or a plan file", surfaces=("cli", "api", "batch"))
+    autopilot: str = _option(
+        "auto", help="the autopilot expected on the link", choices=("auto", *AUTOPILOT_NAMES),
+        surfaces=("cli", "api", "vehicle"),
+    )  # fmt: skip
+    upload: bool = _option(True, help="upload the result (default; off: fit and verify, change nothing)",
+                           surfaces=("cli", "api", "batch"))  # fmt: skip
+    out: Path | None = _option(help="session folder (default: a new one under ./mavcal-sessions)", surfaces=("cli",))
+    fc_sysid: int | None = _option(
+        help="MAVLink system id of the vehicle when several answer", ge=1, lt=256, surfaces=("cli",)
+    )
+    expected_uid: int | None = _option(
+        help="refuse any FC but this one (AUTOPILOT_VERSION.uid)", ge=0, lt=2**64,
+        surfaces=("cli", "api", "vehicle"), manifest_key="uid",
+    )  # fmt: skip
+    thresholds: dict[str, float] = _option(
+        factory=dict, help="acceptance thresholds, e.g. verify_rms_deg=1.0 (default: the session's)",
+        surfaces=("cli", "api", "batch"),
+    )  # fmt: skip
+    gravity: float = _option(G0, help="local gravity magnitude, m/s² (default: standard, as the autopilots assume)",
+                             gt=0, surfaces=("cli", "api", "batch"))  # fmt: skip
+    field_intensity: float | None = _option(
+        help="local magnetic field intensity, gauss (default: keep the compass's own scale)", gt=0,
+        surfaces=("cli", "api", "batch"),
+    )  # fmt: skip
+
+
+def spec(name: str) -> Spec:
+    return _FIELDS[name].metadata["spec"]
+
+
+def options(surface: str) -> list[dataclasses.Field]:
+    """The options one surface can set, in their order of definition."""
+    return [f for f in dataclasses.fields(CalibrateOptions) if surface in f.metadata["spec"].surfaces]
+
+
+def manifest_key(f: dataclasses.Field) -> str:
+    return f.metadata["spec"].manifest_key or f.name
+
+
+def kind(f: dataclasses.Field) -> type:
+    """The option's value type without its None: str, int, float, bool, Path or dict."""
+    hint = _HINTS[f.name]
+    if isinstance(hint, types.UnionType):
+        hint = next(a for a in typing.get_args(hint) if a is not type(None))
+    return typing.get_origin(hint) or hint
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(CalibrateOptions)}
+_HINTS = typing.get_type_hints(CalibrateOptions)

@@ -1,0 +1,94 @@
+"""The calibrate options are defined once (mavcal.service.options): every CLI flag, API field and manifest
+key of a session option comes from that definition, and each surface hands the same values to the session."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from mavcal.cli import build_parser
+from mavcal.errors import InputError
+from mavcal.service import cli as service_cli
+from mavcal.service import manifest, options
+from mavcal.service.api import JobRequest
+from mavcal.service.fleet import session_options
+from mavcal.service.manifest import RigSpec, load_manifest
+from tests.service.test_manifest import GOOD
+
+
+def _calibrate_parser(name: str = "calibrate") -> argparse.ArgumentParser:
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+@pytest.mark.parametrize("command", ["calibrate", "demo"])
+def test_every_cli_flag_is_a_session_option_or_the_cli_s_own(command):
+    actions = [a for a in _calibrate_parser(command)._actions if a.dest != "help"]
+    dests = {a.dest for a in actions}
+    wanted = {f.name for f in options.options("cli")} - ({"fc"} if command == "demo" else set())
+    assert dests - set(service_cli.CLI_ONLY) == wanted
+    for f in options.options("cli"):
+        for action in (a for a in actions if a.dest == f.name and a.help and not a.help.startswith("the opposite")):
+            assert action.help.startswith(options.spec(f.name).help), f.name
+
+
+def test_every_api_field_is_a_session_option_or_the_job_s_own():
+    fields = JobRequest.model_fields
+    assert set(fields) - {"rig", "vehicle"} == {f.name for f in options.options("api")}
+    for f in options.options("api"):
+        assert fields[f.name].description == options.spec(f.name).help
+
+
+def test_every_manifest_key_is_a_session_option_or_the_manifest_s_own(tmp_path):
+    path = tmp_path / "m.toml"
+    for table, surface, own in (("batch", "batch", manifest.BATCH_OWN), ("vehicles", "vehicle", manifest.VEHICLE_OWN)):
+        keys = {options.manifest_key(f) for f in options.options(surface)} | set(own)
+        probe = "[batch]\nnot_an_option = 1\n" if table == "batch" else "[[vehicles]]\nname = 'v'\nnot_an_option = 1\n"
+        path.write_text(probe + '[[rigs]]\nname = "r"\nport = "/dev/x"\nfc = "udp:14550"\n')
+        with pytest.raises(InputError, match="allowed: " + ", ".join(sorted(keys))):
+            load_manifest(path)
+
+
+def test_the_three_surfaces_hand_the_session_the_same_options(tmp_path):
+    """One vehicle described three ways (flags, a job request, a manifest) gives one CalibrateOptions."""
+    rig = RigSpec("rig-a", "udpin:127.0.0.1:14550", port="/dev/ttyUSB0")
+    args = _calibrate_parser().parse_args(
+        ["--fc", rig.fc, "--rig", "/dev/ttyUSB0", "--plan", "paper", "--no-upload", "--expected-uid", "0x1234",
+         "--autopilot", "ardupilot", "--threshold", "attitude_error_deg=2.5", "--gravity", "9.8036",
+         "--field-intensity", "0.46"]
+    )  # fmt: skip
+    from_cli = service_cli.calibrate_options(args)
+    request = JobRequest(rig="rig-a", plan="paper", upload=False, expected_uid=0x1234, autopilot="ardupilot",
+                         thresholds={"attitude_error_deg": 2.5}, gravity=9.8036, field_intensity=0.46)  # fmt: skip
+    from_api = session_options(rig, **{f.name: getattr(request, f.name) for f in options.options("api")})
+    (tmp_path / "m.toml").write_text(GOOD)
+    m = load_manifest(tmp_path / "m.toml")
+    from_manifest = session_options(rig, **m.batch.session_options(), **m.vehicles[0].session_options())
+    assert from_cli == from_api == from_manifest
+    assert from_cli.expected_uid == 0x1234 and from_cli.thresholds == {"attitude_error_deg": 2.5}
+
+
+@pytest.mark.parametrize(
+    ("flag", "message"),
+    [
+        (["--gravity", "0"], "gravity: must be above 0"),
+        (["--expected-uid", "-1"], "expected_uid: must be at least 0"),
+        (["--fc-sysid", "300"], "fc_sysid: must be below 256"),
+        (["--threshold", "verify_rms_deg"], "expected NAME=NUMBER"),
+        (["--autopilot", "inav"], "invalid choice"),
+    ],
+)
+def test_a_value_outside_its_option_s_range_is_a_usage_error(flag, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        _calibrate_parser().parse_args(["--fc", "udp:14550", *flag])
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(Exception, match="greater than 0"):
+        JobRequest(rig="r", gravity=0)
+
+
+def test_the_light_autopilot_names_are_the_registry_s():
+    from mavcal.params import AUTOPILOT_NAMES
+    from mavcal.params.autopilot import AUTOPILOTS
+
+    assert AUTOPILOT_NAMES == tuple(AUTOPILOTS) and options.spec("autopilot").choices == ("auto", *AUTOPILOTS)
