@@ -32,6 +32,10 @@ class RigError(MavcalError):
     exit_code = 4
 
 
+class HardwareError(RigError):
+    """A servo latched a hardware error (overload, overheating, ...): its torque is off; do not move it."""
+
+
 class FitQualityError(MavcalError):
     """The data do not support a trustworthy fit (poorly observable, residuals too large)."""
 

@@ -14,7 +14,7 @@ import re
 import numpy as np
 
 from mavcal.errors import ParamError
-from mavcal.params.autopilot import AUTOPILOTS, Autopilot
+from mavcal.params.autopilot import Autopilot, autopilot
 from mavcal.params.values import Params
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -39,9 +39,7 @@ def validate(flavour: str, values: Params, current: Params | None = None, *, pre
     ``prearm=False`` skips the checks that only matter for flying (zero offsets, device-id slots),
     for neutral values that are meant to be temporary.
     """
-    if flavour not in AUTOPILOTS:
-        raise ParamError(f"cannot validate parameters for unknown autopilot {flavour!r}")
-    ap = AUTOPILOTS[flavour]
+    ap = autopilot(flavour)  # an unknown name is a usage error (exit 2), as everywhere
     found = []
     if current is not None:
         found += [f"{n} does not exist on this vehicle" for n in values if n not in current]

@@ -12,9 +12,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-#: Size of the test motion of `mavcal rig check`, deg per joint.
-CHECK_MOTION_DEG = 5.0
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this room's subcommands (each sets ``func(args) -> int``)."""
@@ -84,30 +81,15 @@ def _angles(joints) -> str:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import numpy as np
-
+    from mavcal.rig.check import check_rig
     from mavcal.rig.config import AXES
-    from mavcal.rig.runner import Rig
 
     cfg = _config(args)
-    rig = Rig(cfg)
-    rig.open()
-    try:
-        print(f"servos on {cfg.port} at {cfg.baud} baud: " + ", ".join(f"{a} ID {cfg.joints[a].id}" for a in AXES))
-        start = rig.present()
-        print(f"present: {_angles(start)}")
-        if not args.no_motion:
-            lo, hi = cfg.limits_rad()
-            for k, axis in enumerate(AXES):
-                step = np.deg2rad(CHECK_MOTION_DEG) * (1 if start[k] + np.deg2rad(CHECK_MOTION_DEG) <= hi[k] else -1)
-                target = start.copy()
-                target[k] = np.clip(start[k] + step, lo[k], hi[k])
-                reached = rig.move_to(target)
-                error = np.rad2deg(reached[k] - target[k])
-                print(f"moved {axis:5s} {np.rad2deg(step):+.1f} deg: {_angles(reached)}  (off by {error:+.3f} deg)")
-                rig.move_to(start)
-    finally:
-        rig.close(park=False)
+    result = check_rig(cfg, motion=not args.no_motion)
+    print(f"servos on {cfg.port} at {cfg.baud} baud: " + ", ".join(f"{a} ID {cfg.joints[a].id}" for a in AXES))
+    print(f"present: {_angles(result.start)}")
+    for m in result.moves:
+        print(f"moved {m.axis:5s} {m.step_deg:+.1f} deg: {_angles(m.reached)}  (off by {m.error_deg:+.3f} deg)")
     print("rig check passed; torque is off")
     return 0
 

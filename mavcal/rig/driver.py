@@ -21,7 +21,7 @@ import dynamixel_sdk as dxl
 import numpy as np
 import serial
 
-from mavcal.errors import RigError
+from mavcal.errors import HardwareError, RigError
 from mavcal.rig.config import BAUD_RATES
 
 MODEL_XL330_M288 = 1200
@@ -71,10 +71,6 @@ def acceleration_units(dps2: float) -> int:
 def describe_hardware_error(bits: int) -> str:
     names = [name for bit, name in HARDWARE_ERROR_BITS.items() if bits & (1 << bit)]
     return ", ".join(names) or f"unknown (0x{bits:02x})"
-
-
-class HardwareError(RigError):
-    """A servo latched a hardware error (overload, overheating, ...): its torque is off; do not move it."""
 
 
 @dataclass(frozen=True)

@@ -21,12 +21,11 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from mavcal.errors import RigError, UserAbort
+from mavcal.errors import HardwareError, RigError, UserAbort
 from mavcal.rig import kinematics
 from mavcal.rig.config import AXES, RigConfig
 from mavcal.rig.driver import (
     DPS_PER_VELOCITY_UNIT,
-    HardwareError,
     ServoBus,
     Status,
     acceleration_units,

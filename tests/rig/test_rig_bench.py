@@ -12,12 +12,12 @@ import pytest
 from conftest import rig_port
 
 from mavcal.cli import main
-from mavcal.errors import RigError, UserAbort
+from mavcal.errors import HardwareError, RigError, UserAbort
 from mavcal.rig import plans as pl
 from mavcal.rig.config import AXES, JointConfig, RigConfig
 from mavcal.rig.config import load as load_config
 from mavcal.rig.config import save as save_config
-from mavcal.rig.driver import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, HardwareError, ServoBus
+from mavcal.rig.driver import ADDR_GOAL_POSITION, ADDR_TORQUE_ENABLE, ServoBus
 from mavcal.rig.kinematics import RAD_PER_STEP
 from mavcal.rig.runner import Rig
 
