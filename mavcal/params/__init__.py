@@ -6,7 +6,7 @@ a fit onto what ArduPilot/PX4 can hold, validating, parameter files, and the saf
     print(projection.summary())            # what the autopilot cannot hold, in degrees
     report = upload(vehicle, projection.values, session_dir)   # backup, set+verify, post-steps, reboot
 
-Names load lazily (PEP 562) so that `mavcal --help`, which imports mavcal.params.cli, stays quick.
+Names load lazily (PEP 562) so that `mavcal --help`, which imports mavcal.params, stays quick.
 """
 
 from __future__ import annotations

@@ -128,5 +128,5 @@ def test_public_names_are_exported_and_the_cli_import_stays_light():
     code = "import sys, mavcal.cli; print(sorted(m for m in sys.modules if m.startswith('mavcal.params.')))"
     assert (
         subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip()
-        == "['mavcal.params.cli']"
+        == "[]"
     )

@@ -258,7 +258,7 @@ def test_detection_tells_the_board_just_calibrated_from_the_next(tmp_path):
 
 
 def test_the_operator_prompt_waits_for_enter_and_gives_way_to_a_stop(monkeypatch):
-    from mavcal.service.fleet_cli import _wait_for_enter
+    from mavcal.cli.fleet import _wait_for_enter
 
     read, write = os.pipe()
     with os.fdopen(read) as stdin, os.fdopen(write, "w") as keyboard:

@@ -8,8 +8,8 @@ import argparse
 import pytest
 
 from mavcal.cli import build_parser
+from mavcal.cli import calibrate as service_cli
 from mavcal.errors import InputError
-from mavcal.service import cli as service_cli
 from mavcal.service import manifest, options
 from mavcal.service.api import JobRequest
 from mavcal.service.fleet import session_options

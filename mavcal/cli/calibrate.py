@@ -110,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="rebuild a session's report.html")
     p.add_argument("session", type=Path)
     p.set_defaults(func=_report)
-    from mavcal.service import fleet_cli
+    from mavcal.cli import fleet as fleet_cli
 
     fleet_cli.register(sub)
 

@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from mavcal import __version__
+from mavcal.cli import calibrate as service_cli
+from mavcal.cli import params as params_cli
+from mavcal.cli import rig as rig_cli
 from mavcal.errors import MavcalError, UserAbort
-from mavcal.params import cli as params_cli
-from mavcal.rig import cli as rig_cli
-from mavcal.service import cli as service_cli
 from mavcal.sim import cli as sim_cli
 
 
