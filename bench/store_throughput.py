@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from mavcal.service.store import Base, Store
+from mavcal.fleet.store import Base, Store
 
 
 def result(rng: np.random.Generator, uid: int) -> dict:

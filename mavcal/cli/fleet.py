@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     fleet_sub = fleet.add_subparsers(dest="fleet_command", metavar="ACTION", required=True)
 
     run = fleet_sub.add_parser("run", help="run (or resume) the batch of a manifest")
-    run.add_argument("manifest", type=Path, help="fleet manifest (TOML, see mavcal.service.manifest)")
+    run.add_argument("manifest", type=Path, help="fleet manifest (TOML, see mavcal.fleet.manifest)")
     _store_option(run)
     run.add_argument("--retry-failed", action="store_true", help="calibrate failed vehicles again")
     run.add_argument("--quiet", action="store_true", help="no progress lines, only the summary")
@@ -76,7 +76,7 @@ def _uid(text: str) -> int:
 
 
 def _open_store(args: argparse.Namespace, manifest=None):
-    from mavcal.service.store import Store
+    from mavcal.fleet.store import Store
 
     url = args.store or (manifest.batch.store if manifest else None) or os.environ.get("MAVCAL_STORE")
     return Store(url or DEFAULT_STORE)
@@ -85,7 +85,7 @@ def _open_store(args: argparse.Namespace, manifest=None):
 def _manifest(path: Path | None):
     if path is None:
         return None
-    from mavcal.service.manifest import load_manifest
+    from mavcal.fleet.manifest import load_manifest
 
     return load_manifest(path)
 
@@ -96,7 +96,7 @@ def _manifest(path: Path | None):
 def cmd_fleet_run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from mavcal.service.fleet import BatchRunner
+    from mavcal.fleet.batch import BatchRunner
 
     manifest = _manifest(args.manifest)
     store = _open_store(args, manifest)
@@ -222,7 +222,7 @@ def cmd_fleet_report(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from mavcal.errors import InputError
-    from mavcal.service.fleet_report import COLUMNS, batch_rows, format_cell, write_csv, write_html
+    from mavcal.fleet.report import COLUMNS, batch_rows, format_cell, write_csv, write_html
 
     manifest = _manifest(args.manifest)
     batch = args.batch or (manifest.batch.name if manifest else None)
@@ -315,7 +315,7 @@ def cmd_history(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from mavcal.service.api import serve
+    from mavcal.server.api import serve
 
     manifest = _manifest(args.manifest)
     store = _open_store(args, manifest)

@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from mavcal.service.store import Base, Store
+from mavcal.fleet.store import Base, Store
 
 
 def postgres_url() -> str:

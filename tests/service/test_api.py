@@ -24,9 +24,9 @@ import pytest
 import uvicorn
 
 from mavcal.errors import UserAbort
-from mavcal.service.api import create_app
-from mavcal.service.manifest import RigSpec
-from mavcal.service.store import Store
+from mavcal.fleet.manifest import RigSpec
+from mavcal.fleet.store import Store
+from mavcal.server.api import create_app
 
 TOKEN = "s3cret-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

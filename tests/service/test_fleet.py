@@ -21,10 +21,10 @@ from pathlib import Path
 import pytest
 
 from mavcal.errors import UserAbort
-from mavcal.service.fleet import BatchRunner
-from mavcal.service.manifest import load_manifest
+from mavcal.fleet.batch import BatchRunner
+from mavcal.fleet.manifest import load_manifest
+from mavcal.fleet.store import Store
 from mavcal.service.simproc import free_udp_port
-from mavcal.service.store import Store
 
 from .benchfleet import SPEEDUP, BoardSwapper, local_field, outside_3_sigma, truth_uid, write_truth
 
@@ -240,8 +240,8 @@ class _Tags(HTMLParser):
 def test_detection_tells_the_board_just_calibrated_from_the_next(tmp_path):
     """On a real bench link: the board already handled is not taken for the next one; its own uid is."""
     from mavcal.errors import LinkError
+    from mavcal.fleet.batch import wait_for_fc
     from mavcal.mavlink_bridge import connect
-    from mavcal.service.fleet import wait_for_fc
     from mavcal.service.simproc import run_bench
 
     truth_path, truth = write_truth(tmp_path, 51)
@@ -278,9 +278,9 @@ def test_the_operator_prompt_waits_for_enter_and_gives_way_to_a_stop(monkeypatch
 def test_resume_puts_back_the_backup_of_a_killed_session_on_the_same_board_only(tmp_path):
     """A session killed mid-plan may leave its board neutralised: the resumed batch restores that session's
     backup first, but never onto another board."""
+    from mavcal.fleet.batch import restore_interrupted
     from mavcal.mavlink_bridge import connect
     from mavcal.params.upload import write_backup
-    from mavcal.service.fleet import restore_interrupted
     from mavcal.service.simproc import run_bench
 
     truth_path, truth = write_truth(tmp_path, 52)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from mavcal.errors import InputError
-from mavcal.service.manifest import load_manifest
+from mavcal.fleet.manifest import load_manifest
 
 GOOD = """
 [batch]

@@ -10,10 +10,11 @@ import pytest
 from mavcal.cli import build_parser
 from mavcal.cli import calibrate as service_cli
 from mavcal.errors import InputError
-from mavcal.service import manifest, options
-from mavcal.service.api import JobRequest
-from mavcal.service.fleet import session_options
-from mavcal.service.manifest import RigSpec, load_manifest
+from mavcal.fleet import manifest
+from mavcal.fleet.batch import session_options
+from mavcal.fleet.manifest import RigSpec, load_manifest
+from mavcal.server.api import JobRequest
+from mavcal.service import options
 from tests.service.test_manifest import GOOD
 
 

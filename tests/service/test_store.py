@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mavcal.errors import InputError
-from mavcal.service.store import DONE, FAILED, PENDING, RUNNING, Store
+from mavcal.fleet.store import DONE, FAILED, PENDING, RUNNING, Store
 
 UID = 2**64 - 3  # a uint64 uid beyond a signed BIGINT
 

@@ -32,10 +32,10 @@ from pydantic import ConfigDict, Field, create_model
 
 from mavcal.conventions.jsonable import jsonable
 from mavcal.errors import InputError, MavcalError, UserAbort
+from mavcal.fleet.batch import session_options
+from mavcal.fleet.manifest import RigSpec
+from mavcal.fleet.store import Store
 from mavcal.service import options
-from mavcal.service.fleet import session_options
-from mavcal.service.manifest import RigSpec
-from mavcal.service.store import Store
 
 PLANS = ("fast", "paper")
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}

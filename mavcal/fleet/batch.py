@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from mavcal.errors import InputError, LinkError, MavcalError, UserAbort
-from mavcal.service.manifest import Manifest, RigSpec, VehicleSpec
+from mavcal.fleet.manifest import Manifest, RigSpec, VehicleSpec
+from mavcal.fleet.store import DONE, FAILED, PENDING, RUNNING, Store
 from mavcal.service.options import CalibrateOptions
-from mavcal.service.store import DONE, FAILED, PENDING, RUNNING, Store
 
 Operator = Callable[[RigSpec, VehicleSpec], None]  #: "mount this vehicle on this rig" (may block)
 Progress = Callable[[dict[str, Any]], None]  #: session progress events plus "rig" and "vehicle"

@@ -8,8 +8,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mavcal.fleet.store import Store
 from mavcal.service.records import CalibrationRecord
-from mavcal.service.store import Store
 
 COLUMNS = (
     "batch",
