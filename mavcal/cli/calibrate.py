@@ -118,9 +118,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _calibrate(args: argparse.Namespace) -> int:
     import contextlib
 
+    from mavcal.cli.progress import ConsoleProgress
     from mavcal.errors import InputError
     from mavcal.service.inputs import check_inputs, check_options
-    from mavcal.service.progress import ConsoleProgress
     from mavcal.service.session import calibrate
     from mavcal.service.verdict import print_verdict
 
