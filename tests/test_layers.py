@@ -7,11 +7,12 @@ from pathlib import Path
 
 import mavcal
 
-BASE = {"errors", "conventions", "samples"}
+BASE = {"errors", "conventions", "samples", "tomlfile"}
 ALLOWED = {
     "errors": set(),
     "conventions": set(),
     "samples": set(),
+    "tomlfile": {"errors"},
     "calib": BASE,
     "params": BASE,
     "rig": BASE,

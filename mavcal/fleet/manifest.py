@@ -36,11 +36,11 @@ once in mavcal.service.options and checked by it.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavcal import tomlfile
 from mavcal.errors import InputError
 from mavcal.service import options
 
@@ -106,26 +106,15 @@ class Manifest:
 def load_manifest(path: str | Path) -> Manifest:
     """Read and validate a manifest; any problem is an InputError naming the key (or the TOML line)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read manifest {path}: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from exc
-    return parse_manifest(data, path)
+    return parse_manifest(tomlfile.load(path, "manifest"), path)
 
 
 def parse_manifest(data: dict[str, Any], path: Path) -> Manifest:
-    base = path.parent
-    _only(data, {"batch", "rigs", "vehicles"}, f"{path}")
-    batch = _parse_batch(_table(data, "batch", path), path)
-    rigs = [_parse_rig(item, f"{path}: rigs[{i}]", base) for i, item in enumerate(_array(data, "rigs", path))]
-    vehicles = [
-        _parse_vehicle(item, f"{path}: vehicles[{i}]")
-        for i, item in enumerate(_array(data, "vehicles", path, required=False))
-    ]
+    top = tomlfile.Table(data, str(path))
+    top.only("batch", "rigs", "vehicles")
+    batch = _parse_batch(top.table("batch"), path)
+    rigs = [_parse_rig(item, path.parent) for item in top.array("rigs")]
+    vehicles = [_parse_vehicle(item) for item in top.array("vehicles", required=False)]
     _unique([r.name for r in rigs], f"{path}: rigs")
     _unique([v.name for v in vehicles], f"{path}: vehicles")
     _unique([v.uid for v in vehicles if v.uid is not None], f"{path}: vehicles uid")
@@ -144,117 +133,51 @@ def resolve_store_url(url: str, base: Path) -> str:
     return url
 
 
-def _parse_batch(table: dict[str, Any], path: Path) -> BatchOptions:
-    where = f"{path}: batch"
-    _only(table, set(BATCH_OWN) | {options.manifest_key(f) for f in options.options("batch")}, where)
+def _parse_batch(table: tomlfile.Table, path: Path) -> BatchOptions:
+    table.only(*BATCH_OWN, *(options.manifest_key(f) for f in options.options("batch")))
     base = path.parent
-    mount = _get(table, "mount", str, where, "detect")
-    if mount not in MOUNT_MODES:
-        raise InputError(f"{where}.mount: expected one of {', '.join(MOUNT_MODES)}, got {mount!r}")
-    timeout = float(_get(table, "detect_timeout", (int, float), where, 600.0))
+    timeout = table.get("detect_timeout", float, 600.0)
     if timeout <= 0:
-        raise InputError(f"{where}.detect_timeout: must be positive, got {timeout}")
-    store = _get(table, "store", str, where, "sqlite:///fleet.db")
+        raise table.fail(f"{table.name('detect_timeout')} = {timeout} must be positive")
     return BatchOptions(
-        name=_get(table, "name", str, where, path.stem),
-        store=resolve_store_url(store, base),
-        out=base / _get(table, "out", str, where, "sessions"),
-        mount=mount,
+        name=table.get("name", str, path.stem),
+        store=resolve_store_url(table.get("store", str, "sqlite:///fleet.db"), base),
+        out=base / table.get("out", str, "sessions"),
+        mount=table.get("mount", str, "detect", choices=MOUNT_MODES),
         detect_timeout=timeout,
-        **_session_options(table, "batch", where),
+        **{f.name: value for f, value in _given(table, "batch").items()},
     )
 
 
-def _parse_rig(item: Any, where: str, base: Path) -> RigSpec:
-    if not isinstance(item, dict):
-        raise InputError(f"{where}: expected a table, got {item!r}")
-    _only(item, {"name", "port", "config", "fc"}, where)
-    port = _get(item, "port", str, where, None)
-    config = _get(item, "config", str, where, None)
+def _parse_rig(table: tomlfile.Table, base: Path) -> RigSpec:
+    table.only("name", "port", "config", "fc")
+    port, config = table.get("port", str, None), table.get("config", str, None)
     if (port is None) == (config is None):
-        raise InputError(f"{where}: give exactly one of port or config")
-    return RigSpec(
-        name=_get(item, "name", str, where),
-        fc=_get(item, "fc", str, where),
-        port=port,
-        config=None if config is None else base / config,
-    )
+        raise table.fail(f"{table.path}: give exactly one of port or config")
+    folder = None if config is None else base / config
+    return RigSpec(name=table.get("name", str), fc=table.get("fc", str), port=port, config=folder)
 
 
-def _parse_vehicle(item: Any, where: str) -> VehicleSpec:
-    if not isinstance(item, dict):
-        raise InputError(f"{where}: expected a table, got {item!r}")
-    _only(item, set(VEHICLE_OWN) | {options.manifest_key(f) for f in options.options("vehicle")}, where)
-    given = {options.manifest_key(f): v for f, v in _given(item, "vehicle", where).items()}
-    return VehicleSpec(name=_get(item, "name", str, where), rig=_get(item, "rig", str, where, None), **given)
+def _parse_vehicle(table: tomlfile.Table) -> VehicleSpec:
+    table.only(*VEHICLE_OWN, *(options.manifest_key(f) for f in options.options("vehicle")))
+    given = {options.manifest_key(f): v for f, v in _given(table, "vehicle").items()}
+    return VehicleSpec(name=table.get("name", str), rig=table.get("rig", str, None), **given)
 
 
-def _given(table: dict[str, Any], surface: str, where: str) -> dict[Any, Any]:
+def _given(table: tomlfile.Table, surface: str) -> dict[Any, Any]:
     """The session options of ``surface`` that ``table`` gives, typed and checked (mavcal.service.options)."""
     found = {}
     for f in options.options(surface):
         key, kind = options.manifest_key(f), options.kind(f)
         if key not in table:
             continue
-        value = _get(table, key, (int, float) if kind is float else kind, where)
+        value = table.get(key, kind)
         if kind is dict:
-            for name, number in value.items():
-                if isinstance(number, bool) or not isinstance(number, int | float):
-                    raise InputError(f"{where}.{key}.{name}: expected a number, got {number!r}")
-            value = {name: float(number) for name, number in value.items()}
-        elif kind in (int, float):
-            options.spec(f.name).check(key, value, where)
-            value = kind(value)
-        else:
-            options.spec(f.name).check(key, value, where)
+            numbers = table.table(key)
+            value = {name: numbers.get(name, float) for name in value}
+        options.spec(f.name).check(key, value, f"{table.source}: {table.path}")
         found[f] = value
     return found
-
-
-def _session_options(table: dict[str, Any], surface: str, where: str) -> dict[str, Any]:
-    return {f.name: value for f, value in _given(table, surface, where).items()}
-
-
-_REQUIRED = object()
-
-
-def _get(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str, default: Any = _REQUIRED):
-    if key not in table:
-        if default is _REQUIRED:
-            raise InputError(f"{where}.{key}: missing")
-        return default
-    value = table[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if (isinstance(value, bool) and bool not in kinds) or not isinstance(value, kinds):
-        names = " or ".join(k.__name__ for k in kinds)
-        raise InputError(f"{where}.{key}: expected {names}, got {value!r}")
-    if isinstance(value, str) and not value.strip():
-        raise InputError(f"{where}.{key}: must not be empty")
-    return value
-
-
-def _table(data: dict[str, Any], key: str, path: Path) -> dict[str, Any]:
-    value = data.get(key, {})
-    if not isinstance(value, dict):
-        raise InputError(f"{path}: {key}: expected a table, got {value!r}")
-    return value
-
-
-def _array(data: dict[str, Any], key: str, path: Path, required: bool = True) -> list[Any]:
-    value = data.get(key)
-    if value is None and not required:
-        return []
-    if value is None:
-        raise InputError(f"{path}: {key}: missing (add at least one [[{key}]] table)")
-    if not isinstance(value, list) or not value:
-        raise InputError(f"{path}: {key}: expected at least one [[{key}]] table")
-    return value
-
-
-def _only(table: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise InputError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
 
 
 def _unique(values: list[Any], where: str) -> None:

@@ -27,13 +27,13 @@ At 57600 baud one sync-read of the three servos takes about 17 ms on the wire, s
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
+from mavcal import tomlfile
 from mavcal.errors import InputError
 
 #: Joint names in mavcal's angle order.
@@ -105,14 +105,7 @@ class RigConfig:
 
 def load(path: str | Path) -> RigConfig:
     """Read and check a rig config file; anything wrong is an InputError naming the key and value."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"rig config {path}: cannot read ({exc.strerror})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"rig config {path}: not valid TOML: {exc}") from exc
-    return from_dict(data, source=str(path))
+    return from_dict(tomlfile.load(path, "rig config"), source=str(path))
 
 
 def save(config: RigConfig, path: str | Path) -> None:
@@ -121,84 +114,45 @@ def save(config: RigConfig, path: str | Path) -> None:
 
 def from_dict(data: dict, source: str = "rig config") -> RigConfig:
     """Build a RigConfig from parsed TOML, checking every key, type and range."""
-    reader = _Reader(source)
-    reader.no_extra(data, "", {"bus", "motion", "joints"})
-    bus = reader.table(data, "bus")
-    motion = reader.table(data, "motion")
-    joints_t = reader.table(data, "joints")
-    reader.no_extra(bus, "bus.", {"port", "baud"})
-    reader.no_extra(
-        motion,
-        "motion.",
-        {"profile_velocity_dps", "profile_acceleration_dps2", "settle_tolerance_steps", "poll_rate_hz"},
-    )
-    reader.no_extra(joints_t, "joints.", set(AXES))
+    top = tomlfile.Table(data, source)
+    top.only("bus", "motion", "joints")
+    bus, motion, joints_t = top.table("bus"), top.table("motion"), top.table("joints")
+    bus.only("port", "baud")
+    motion.only("profile_velocity_dps", "profile_acceleration_dps2", "settle_tolerance_steps", "poll_rate_hz")
+    joints_t.only(*AXES)
     d = RigConfig()
-    baud = reader.get(bus, "bus.baud", int, d.baud)
+    baud = bus.get("baud", int, d.baud)
     if baud not in BAUD_RATES:
         raise InputError(f"{source}: bus.baud = {baud} is not an XL330 baud rate {BAUD_RATES}")
     joints = {}
     for axis in AXES:
-        t = reader.table(joints_t, axis, prefix="joints.")
-        key = f"joints.{axis}."
-        reader.no_extra(t, key, {"id", "zero", "sign", "min_deg", "max_deg"})
+        t = joints_t.table(axis)
+        t.only("id", "zero", "sign", "min_deg", "max_deg")
         base = d.joints[axis]
         hard = HARD_LIMITS_DEG[axis]
         jc = JointConfig(
-            id=reader.get(t, key + "id", int, base.id, 0, 252),
-            zero=reader.get(t, key + "zero", int, base.zero, -1_048_575, 1_048_575),
-            sign=reader.get(t, key + "sign", int, base.sign),
-            min_deg=reader.get(t, key + "min_deg", float, base.min_deg, -hard, hard),
-            max_deg=reader.get(t, key + "max_deg", float, base.max_deg, -hard, hard),
+            id=t.get("id", int, base.id, lo=0, hi=252),
+            zero=t.get("zero", int, base.zero, lo=-1_048_575, hi=1_048_575),
+            sign=t.get("sign", int, base.sign),
+            min_deg=t.get("min_deg", float, base.min_deg, lo=-hard, hi=hard),
+            max_deg=t.get("max_deg", float, base.max_deg, lo=-hard, hi=hard),
         )
         if jc.sign not in (-1, 1):
-            raise InputError(f"{source}: {key}sign = {jc.sign} must be 1 or -1")
+            raise InputError(f"{source}: {t.name('sign')} = {jc.sign} must be 1 or -1")
         if not jc.min_deg < 0 < jc.max_deg:
-            raise InputError(f"{source}: {key}min_deg/max_deg = {jc.min_deg}/{jc.max_deg} must bracket 0")
+            raise InputError(f"{source}: {t.path}.min_deg/max_deg = {jc.min_deg}/{jc.max_deg} must bracket 0")
         joints[axis] = jc
     ids = [joints[a].id for a in AXES]
     if len(set(ids)) != 3:
         raise InputError(f"{source}: joints.*.id = {ids} must be three different IDs")
     return RigConfig(
-        port=reader.get(bus, "bus.port", str, d.port),
+        port=bus.get("port", str, d.port),
         baud=baud,
-        profile_velocity_dps=reader.get(
-            motion, "motion.profile_velocity_dps", float, d.profile_velocity_dps, 1.0, 600.0
+        profile_velocity_dps=motion.get("profile_velocity_dps", float, d.profile_velocity_dps, lo=1.0, hi=600.0),
+        profile_acceleration_dps2=motion.get(
+            "profile_acceleration_dps2", float, d.profile_acceleration_dps2, lo=10.0, hi=50_000.0
         ),
-        profile_acceleration_dps2=reader.get(
-            motion, "motion.profile_acceleration_dps2", float, d.profile_acceleration_dps2, 10.0, 50_000.0
-        ),
-        settle_tolerance_steps=reader.get(
-            motion, "motion.settle_tolerance_steps", int, d.settle_tolerance_steps, 0, 100
-        ),
-        poll_rate_hz=reader.get(motion, "motion.poll_rate_hz", float, d.poll_rate_hz, 1.0, 500.0),
+        settle_tolerance_steps=motion.get("settle_tolerance_steps", int, d.settle_tolerance_steps, lo=0, hi=100),
+        poll_rate_hz=motion.get("poll_rate_hz", float, d.poll_rate_hz, lo=1.0, hi=500.0),
         joints=joints,
     )
-
-
-@dataclass
-class _Reader:
-    source: str
-
-    def table(self, data: dict, key: str, prefix: str = "") -> dict:
-        value = data.get(key, {})
-        if not isinstance(value, dict):
-            raise InputError(f"{self.source}: [{prefix}{key}] must be a table, got {value!r}")
-        return value
-
-    def no_extra(self, data: dict, prefix: str, known: set[str]) -> None:
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{self.source}: unknown key {prefix}{unknown[0]} (known: {', '.join(sorted(known))})")
-
-    def get(self, data: dict, key: str, kind: type, default, lo: float | None = None, hi: float | None = None):
-        name = key.rsplit(".", 1)[-1]
-        value = data.get(name, default)
-        ok = isinstance(value, kind) and not isinstance(value, bool)
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value, ok = float(value), True
-        if not ok:
-            raise InputError(f"{self.source}: {key} = {value!r} must be {kind.__name__}")
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise InputError(f"{self.source}: {key} = {value!r} is outside [{lo}, {hi}]")
-        return value

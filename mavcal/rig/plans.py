@@ -31,13 +31,13 @@ keep every parameter observable), ``verify`` (the paper's section IV maneuvers, 
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
+from mavcal import tomlfile
 from mavcal.errors import InputError
 from mavcal.rig.config import AXES, RigConfig
 from mavcal.rig.driver import DPS2_PER_ACCELERATION_UNIT, DPS_PER_VELOCITY_UNIT, acceleration_units, velocity_units
@@ -252,14 +252,7 @@ def resolve(name_or_path: str) -> Plan:
 
 # -- plan files -------------------------------------------------------------------------------------
 def load(path: str | Path) -> Plan:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"plan file {path}: cannot read ({exc.strerror})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"plan file {path}: not valid TOML: {exc}") from exc
-    return from_dict(data, source=f"plan file {path}")
+    return from_dict(tomlfile.load(path, "plan file"), source=f"plan file {path}")
 
 
 def from_dict(data: dict, source: str = "plan") -> Plan:

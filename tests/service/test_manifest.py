@@ -116,5 +116,5 @@ def test_bad_toml_names_the_line(tmp_path):
 
 
 def test_a_missing_file_is_an_input_error(tmp_path):
-    with pytest.raises(InputError, match="cannot read manifest"):
+    with pytest.raises(InputError, match="manifest .*nope.toml: cannot read"):
         load_manifest(tmp_path / "nope.toml")
