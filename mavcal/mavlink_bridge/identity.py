@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from mavcal.mavlink_bridge._mav import mavlink
-from mavcal.params.autopilot import autopilot
+from mavcal.params.autopilot import AUTOPILOTS, autopilot
 
 _FIRMWARE_TYPES = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc", 255: ""}
 
@@ -35,7 +35,9 @@ def device_id_params(name: str) -> tuple[list[str], list[str]]:
 
 
 def autopilot_name(heartbeat) -> str:
-    return "px4" if heartbeat.autopilot == mavlink().MAV_AUTOPILOT_PX4 else "ardupilot"
+    """The autopilot whose MAV_AUTOPILOT the heartbeat carries (Autopilot.mav_autopilot); any other value
+    is taken for ArduPilot, as mavcal always has."""
+    return next((ap.name for ap in AUTOPILOTS.values() if ap.mav_autopilot == heartbeat.autopilot), "ardupilot")
 
 
 def vehicle_type_name(mav_type: int) -> str:

@@ -374,6 +374,7 @@ class ArduPilot:
 
     name = "ardupilot"
     label = NAME
+    mav_autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
     sensors = SENSORS
     max_instances = MAX_INSTANCES
     param_encoding = "c_cast"

@@ -25,6 +25,7 @@ from mavcal.params.values import Params
 class Autopilot(Protocol):
     name: str  #: as the bridge reports it and records store it: "ardupilot", "px4"
     label: str  #: for messages: "ArduPilot", "PX4"
+    mav_autopilot: int  #: the MAV_AUTOPILOT its heartbeat carries
     sensors: tuple[str, ...]
     max_instances: int
     param_encoding: str  #: MAVLink parameter encoding ("c_cast", "bytewise") when AUTOPILOT_VERSION is silent

@@ -246,6 +246,7 @@ class PX4:
 
     name = "px4"
     label = NAME
+    mav_autopilot = 12  # MAV_AUTOPILOT_PX4
     sensors = SENSORS
     max_instances = MAX_INSTANCES
     param_encoding = "bytewise"
