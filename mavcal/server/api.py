@@ -36,8 +36,8 @@ from mavcal.fleet.batch import session_options
 from mavcal.fleet.manifest import RigSpec
 from mavcal.fleet.store import Store
 from mavcal.service import options
+from mavcal.service.inputs import check_options
 
-PLANS = ("fast", "paper")
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}
 BEARER = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
@@ -128,10 +128,12 @@ class JobBoard:
         rig = self.rigs.get(request.rig)
         if rig is None:
             raise HTTPException(404, f"no rig named {request.rig!r}; known: {', '.join(sorted(self.rigs)) or 'none'}")
-        if request.plan not in PLANS and not Path(request.plan).is_file():
-            raise HTTPException(400, f"plan {request.plan!r}: expected fast, paper or a plan file on the server")
         if request.fc is not None:
             _check_connection(request.fc)
+        try:  # the session's own checks (plan, output folder, gravity, field), answered here as a 400
+            check_options(self._options(rig, request, self.out))
+        except InputError as exc:
+            raise HTTPException(400, str(exc)) from exc
         with self._lock:
             running = next((j for j in self._jobs.values() if j.rig == rig.name and not j.finished), None)
             if running is not None:
@@ -158,10 +160,13 @@ class JobBoard:
             if job.thread is not None:
                 job.thread.join(timeout)
 
+    def _options(self, rig: RigSpec, request: JobRequest, out: Path):
+        given = {f.name: getattr(request, f.name) for f in options.options("api")}
+        return session_options(rig, out=out, **given)
+
     def _run(self, job: Job, rig: RigSpec, request: JobRequest) -> None:
         job.status = "running"
-        given = {f.name: getattr(request, f.name) for f in options.options("api")}
-        opts = session_options(rig, out=self.out / f"job-{job.id}-s{job.session_id}", **given)
+        opts = self._options(rig, request, self.out / f"job-{job.id}-s{job.session_id}")
         calibrate = self._calibrate
         if calibrate is None:
             from mavcal.service.session import calibrate

@@ -141,6 +141,7 @@ def test_openapi_schema_is_published_to_token_holders(service):
     [
         ({"rig": "rig-z"}, 404, "no rig named 'rig-z'"),
         ({"rig": "rig-a", "plan": "/no/such/plan.toml"}, 400, "plan"),
+        ({"rig": "rig-a", "gravity": 980.665}, 400, "gravity 980.665 m/s² is not one found on Earth"),
         ({"rig": "rig-a", "fc": "carrier-pigeon"}, 400, "carrier-pigeon"),
         ({"rig": "rig-a", "autopilot": "inav"}, 422, "autopilot"),
         ({"rig": "rig-a", "expected_uid": -1}, 422, "expected_uid"),
