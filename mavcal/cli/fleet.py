@@ -327,6 +327,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             port=args.port,
             token=args.token,
             out=args.out,
+            announce=lambda line: print(line, flush=True),
         )
     finally:
         store.close()

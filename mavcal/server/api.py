@@ -373,8 +373,18 @@ def _check_connection(text: str) -> None:
         raise HTTPException(400, str(exc)) from exc
 
 
-def serve(store: Store, rigs: list[RigSpec], *, host: str, port: int, token: str | None, out: Path) -> int:
-    """Run the service until Ctrl-C; prints the URL and, when it made one up, the token."""
+def serve(
+    store: Store,
+    rigs: list[RigSpec],
+    *,
+    host: str,
+    port: int,
+    token: str | None,
+    out: Path,
+    announce: Callable[[str], None] = lambda line: None,
+) -> int:
+    """Run the service until Ctrl-C; ``announce`` gets the protocol lines ``url=...`` and, when it made one
+    up, ``token=...`` (the CLI prints them)."""
     import socket
 
     import uvicorn
@@ -386,8 +396,8 @@ def serve(store: Store, rigs: list[RigSpec], *, host: str, port: int, token: str
             raise InputError(f"cannot listen on {host}:{port}: {exc.strerror}") from exc
     if token is None:
         token = secrets.token_urlsafe(24)
-        print(f"token={token}", flush=True)
+        announce(f"token={token}")
     app = create_app(store, rigs, token, out=out)
-    print(f"url=http://{host}:{port}", flush=True)
+    announce(f"url=http://{host}:{port}")
     uvicorn.run(app, host=host, port=port, log_level="warning")
     return 0
