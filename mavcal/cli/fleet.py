@@ -117,6 +117,8 @@ def cmd_fleet_run(args: argparse.Namespace) -> int:
     last_phase: dict[str, str] = {}
 
     def progress(event: dict[str, Any]) -> None:
+        if "traceback" in event:  # a bug, not a failure of the vehicle: show it whole, even with --quiet
+            print(event["traceback"], file=sys.stderr, flush=True)
         key = f"{event['rig']}/{event['vehicle']}"
         phase = str(event.get("phase", ""))
         if args.quiet or last_phase.get(key) == phase:

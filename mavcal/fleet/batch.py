@@ -280,7 +280,7 @@ class BatchRunner:
             self.store.abandon_session(session_id, message, code)
             self.store.set_entry(self.batch, vehicle.name, FAILED)
             if not isinstance(exc, MavcalError):
-                traceback.print_exc()
+                self._emit(rig, vehicle, {"phase": "internal error", "traceback": traceback.format_exc()})
             with self._lock:
                 self._handled.update([detected] if detected else [])
             return VehicleOutcome(vehicle.name, rig.name, FAILED, session_id, detected, code, message)

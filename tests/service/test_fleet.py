@@ -308,3 +308,23 @@ def test_resume_puts_back_the_backup_of_a_killed_session_on_the_same_board_only(
             assert vehicle.params.get("INS_ACCOFFS_X") == pytest.approx(backup["INS_ACCOFFS_X"], abs=1e-6)
         finally:
             vehicle.close()
+
+
+def test_a_bug_in_the_session_fails_the_vehicle_and_reaches_the_operator_as_a_traceback(tmp_path):
+    """The batch goes on; the traceback goes to the progress callback (the CLI prints it), not to stderr."""
+    (tmp_path / "m.toml").write_text(
+        '[batch]\nmount = "prompt"\n[[rigs]]\nname = "r"\nport = "/dev/x"\nfc = "udp:14550"\n[[vehicles]]\nname = "v"\n'
+    )
+    manifest = load_manifest(tmp_path / "m.toml")
+    store = Store(f"sqlite:///{tmp_path / 'fleet.db'}")
+    events = []
+
+    def buggy(options, progress=None, stop=None):
+        raise ZeroDivisionError("a bug")
+
+    runner = BatchRunner(manifest, store, operator=lambda rig, vehicle: None, calibrate=buggy, progress=events.append)
+    outcomes = runner.run()
+    assert [o.status for o in outcomes] == ["failed"] and "ZeroDivisionError" in outcomes[0].error
+    (event,) = [e for e in events if "traceback" in e]
+    assert event["phase"] == "internal error" and "ZeroDivisionError: a bug" in event["traceback"]
+    store.close()
