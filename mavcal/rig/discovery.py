@@ -10,8 +10,9 @@ U2D2 first, then other FTDI adapters, then the rest), and the paths that match t
 It never opens /dev/pts/* or legacy UARTs (ttyS*) by itself (a terminal or a modem would get the pings),
 nor a flight controller's own USB port (known autopilot USB ids, and the --fc device).
 On each port it pings IDs 1-3 at the XL330 baud rates (factory 57600 first) with a short reply window
-and stops at the first baud where anything answers; a silent port costs about 0.6 s, ports are scanned
-side by side. The rig is the one port where three XL330-M288-T answer as IDs 1, 2 and 3.
+and stops at the first baud where anything answers, then looks once more at 57600 and 1M with a long
+window (a loaded host may hold a reply back); a silent port costs about 1.5 s, ports are scanned side
+by side. The rig is the one port where three XL330-M288-T answer as IDs 1, 2 and 3.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from mavcal.rig.config import RigConfig
 STATION_CONFIG_ENV = "MAVCAL_RIG_CONFIG"
 PORTS_ENV = "MAVCAL_RIG_PORTS"
 RIG_IDS = (1, 2, 3)
+#: Reply window of the second, slow look (ms); the first pass waits 25 ms (BusProbe's default).
+SLOW_REPLY_MS = 150.0
 #: Scan order of the baud rates: the factory default first, then the fast rates people set.
 SCAN_BAUDS = (57600, 1_000_000, 115200, 2_000_000, 3_000_000, 4_000_000, 9600)
 #: USB ids of the Dynamixel adapters, most specific first: ROBOTIS U2D2 (FTDI FT232H), USB2Dynamixel (FT232R).
@@ -158,17 +161,19 @@ def scan(exclude: tuple[str, ...] = (), bauds: tuple[int, ...] = SCAN_BAUDS) -> 
 
 def scan_port(candidate: Candidate, bauds: tuple[int, ...] = SCAN_BAUDS, ids: tuple[int, ...] = RIG_IDS) -> PortScan:
     """Ping ``ids`` at each baud until something answers; at that baud ask the silent IDs once more, slowly
-    (a reply late on a loaded machine must not make a rig look incomplete)."""
+    (a reply late on a loaded machine must not make a rig look incomplete, nor absent)."""
     from mavcal.rig.driver import BusProbe
 
     try:
         with BusProbe(candidate.path) as probe:
-            for baud in bauds:
+            # fast pass over every baud, then a slow one at the two usual rates (57600, 1M): a busy host
+            # can hold a reply past the short window, and a rig must not look absent for that
+            for baud, margin in [(b, None) for b in bauds] + [(b, SLOW_REPLY_MS) for b in bauds[:2]]:
                 probe.set_baud(baud)
-                models = {i: m for i in ids if (m := probe.ping(i)) is not None}
+                models = {i: m for i in ids if (m := probe.ping(i, margin_ms=margin)) is not None}
                 if models:
                     for i in set(ids) - set(models):
-                        if (m := probe.ping(i, margin_ms=150.0)) is not None:
+                        if (m := probe.ping(i, margin_ms=SLOW_REPLY_MS)) is not None:
                             models[i] = m
                     return PortScan(candidate, baud, models)
     except MavcalError as exc:

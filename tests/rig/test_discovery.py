@@ -57,7 +57,7 @@ def test_finds_the_benchs_rig_among_other_ptys(ports, tmp_path):
         took = time.monotonic() - t0
     assert (choice.config.port, choice.config.baud) == (str(ports / "bench-rig"), 57600)
     assert choice.source == f"found on {ports / 'bench-rig'} at 57600 baud (three XL330, IDs 1-3)"
-    assert took < 5.0  # four ports scanned side by side, each bounded (a silent one ~0.6 s)
+    assert took < 5.0  # four ports scanned side by side, each bounded (a silent one ~1.5 s)
 
 
 def test_finds_the_independent_emulators_rig_and_rig_check_uses_it(ports, capsys):
