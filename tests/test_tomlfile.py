@@ -1,4 +1,4 @@
-"""One TOML reader: the rig config, plan files and the fleet manifest word their errors alike."""
+"""One TOML reader: rig config, plan files, fleet manifest and the bench's truth file word their errors alike."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import pytest
 from mavcal.errors import InputError
 from mavcal.fleet.manifest import load_manifest
 from mavcal.rig import config, plans
+from mavcal.sim.truth import Truth
 
 RIG = '[[rigs]]\nname = "r"\nport = "/dev/x"\nfc = "udp:14550"\n'
 
@@ -23,6 +24,7 @@ RIG = '[[rigs]]\nname = "r"\nport = "/dev/x"\nfc = "udp:14550"\n'
         (load_manifest, "[bus\n", r"manifest .*rig\.toml: not valid TOML: .*line 1"),
         (plans.load, "[bus\n", r"plan file .*rig\.toml: not valid TOML: .*line 1"),
         (plans.load, b"\xff\xfe", r"plan file .*rig\.toml: not a text file"),
+        (Truth.load, "[bus\n", r"truth file .*rig\.toml: not valid TOML: .*line 1"),
     ],
 )  # fmt: skip
 def test_every_format_names_the_file_the_key_and_the_value(tmp_path, load, text, message):

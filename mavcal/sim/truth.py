@@ -64,7 +64,6 @@ draws an MPU-6050-class sensor set inside its datasheet ranges.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -73,6 +72,7 @@ import numpy as np
 import tomli_w
 from scipy.spatial.transform import Rotation
 
+from mavcal import tomlfile
 from mavcal.conventions.frames import G0, field_ned
 from mavcal.errors import InputError
 
@@ -306,14 +306,7 @@ class Truth:
 
     @classmethod
     def load(cls, path: str | Path) -> Truth:
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise InputError(f"truth file {path}: {exc.strerror}") from None
-        try:
-            d = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise InputError(f"truth file {path}: not valid TOML ({exc})") from None
+        d = tomlfile.load(path, "truth file")
         try:
             return cls.from_dict(d)
         except InputError as exc:
