@@ -9,6 +9,7 @@ the file, the line of a syntax error, or the key path and the value that is wron
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -82,7 +83,8 @@ class Table:
         hi: float | None = None,
         choices: tuple | None = None,
     ) -> Any:
-        """The value as ``kind`` (an int is a float too, a bool is never a number); ``default`` when absent."""
+        """The value as ``kind`` (an int is a float too, a bool is never a number, inf and nan are refused);
+        ``default`` when absent."""
         if key not in self.data:
             if default is REQUIRED:
                 raise self.fail(f"{self.name(key)}: missing")
@@ -93,6 +95,8 @@ class Table:
             value, ok = float(value), True
         if not ok:
             raise self.fail(f"{self.name(key)} = {value!r} must be {kind.__name__}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise self.fail(f"{self.name(key)} = {value!r} must be a finite number")
         if isinstance(value, str) and not value.strip():
             raise self.fail(f"{self.name(key)} must not be empty")
         if choices is not None and value not in choices:

@@ -17,6 +17,8 @@ RIG = '[[rigs]]\nname = "r"\nport = "/dev/x"\nfc = "udp:14550"\n'
     [
         (config.load, "[motion]\npoll_rate_hz = 'x'\n", r"rig\.toml: motion\.poll_rate_hz = 'x' must be float"),
         (load_manifest, "[batch]\ndetect_timeout = 'x'\n" + RIG, r"toml: batch\.detect_timeout = 'x' must be float"),
+        (config.load, "[motion]\npoll_rate_hz = nan\n", r"rig\.toml: motion\.poll_rate_hz = nan must be a finite"),
+        (load_manifest, "[batch]\ngravity = inf\n" + RIG, r"toml: batch\.gravity = inf must be a finite number"),
         (config.load, "[motion]\ncolour = 1\n", r"rig\.toml: unknown key motion\.colour \(allowed: "),
         (load_manifest, "[batch]\ncolour = 1\n" + RIG, r"rig\.toml: unknown key batch\.colour \(allowed: "),
         (load_manifest, RIG.replace('fc = "udp:14550"\n', ""), r"rig\.toml: rigs\[0\]\.fc: missing"),
