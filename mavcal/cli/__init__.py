@@ -1,4 +1,4 @@
-"""The `mavcal` command: parses, delegates to the rooms, turns failures into messages and exit codes."""
+"""The `mavcal` command: one parser per command group (this package), one error boundary (main)."""
 
 from __future__ import annotations
 

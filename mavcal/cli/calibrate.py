@@ -1,4 +1,4 @@
-"""`mavcal calibrate`, `demo`, `fit`, `report` (and the fleet/service commands of fleet_cli)."""
+"""`mavcal calibrate`, `demo`, `fit`, `report`; registers the fleet commands of mavcal.cli.fleet."""
 
 from __future__ import annotations
 
