@@ -21,7 +21,7 @@ import numpy as np
 
 from mavcal.calib import synthetic as sy
 from mavcal.calib.accel import fit_accel_hybrid, fit_accel_offset_scale, fit_accel_regression
-from mavcal.calib.ekf import verify_attitude
+from mavcal.calib.attitude import check_attitude
 from mavcal.calib.gyro import fit_gyro, fit_gyro_bias
 from mavcal.calib.mag import fit_mag, fit_mag_ellipsoid
 from mavcal.calib.noise import allan_noise
@@ -130,9 +130,9 @@ def attitude(truths, fits, rng, encoder, maneuvers):
     }
     out = {}
     for label, cal in labels.items():
-        check = verify_attitude(acc, gyro, mag, rig, lambda x: x, cal, noise=noise, label=label)
-        cross = max(m.cross_axis_deg for m in check.maneuvers)
-        out[label] = (check.worst_rms_deg, check.worst_max_deg, cross)
+        check = check_attitude(acc, gyro, mag, rig, cal, noise=noise, label=label)
+        cross = max(m.cross_axis_max_deg for m in check.maneuvers)
+        out[label] = (check.rms_deg, check.max_deg, cross)
     return out
 
 

@@ -12,7 +12,9 @@ class Series:
     """Timestamped 3-axis samples of one sensor from one MAVLink stream, in SI.
 
     ``quantum`` is the int16 step the firmware truncated toward zero to (0.0 for float streams such
-    as HIGHRES_IMU): calib uses it to undo the truncation bias.
+    as HIGHRES_IMU): calib uses it to undo the truncation bias. ``resolution`` is the step of readings whose
+    truncation was already undone (0.0: none): a mean of samples whose noise does not dither across the
+    steps keeps an error of about step/sqrt(12), which calib counts in its covariance.
     """
 
     sensor: str  #: "acc", "gyro" or "mag"
@@ -22,6 +24,7 @@ class Series:
     t_host: np.ndarray  #: (N,) s, host monotonic receive time
     xyz: np.ndarray  #: (N, 3) m/s², rad/s or gauss
     quantum: float = 0.0
+    resolution: float = 0.0
 
     def __len__(self) -> int:
         return len(self.t_fc)

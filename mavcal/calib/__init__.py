@@ -1,16 +1,16 @@
 """mavcal.calib: the calibration math. Pure functions on arrays, SI units, the frames of DESIGN.md §3.
 
-The session's path: ``prepare(rig_log, series, fc_to_host)`` -> ``fit_all(prepared)`` -> a
+The one path everything runs: ``fit_recording(Recording(series, rig_log), FitPolicy(...))`` -> a
 CalibrationFit of SensorFit (K, b, 1-sigma, Cramér-Rao bound, residuals, rejected poses, warnings);
-then ``verify_attitude(...)`` runs the EKF check with any calibration and scores it per maneuver.
+then ``check_attitude(...)`` runs the EKF check with any calibration and scores it per maneuver.
 """
 
 from mavcal.calib.accel import fit_accel_hybrid, fit_accel_offset_scale, fit_accel_regression
-from mavcal.calib.calibrate import Prepared, Sweep, fit_all, prepare
-from mavcal.calib.ekf import AttitudeCheck, ManeuverError, check_attitude, run_ekf, verify_attitude
+from mavcal.calib.attitude import AttitudeCheck, AttitudeSettings, ManeuverError, check_attitude, score
 from mavcal.calib.gyro import fit_gyro, fit_gyro_bias
 from mavcal.calib.mag import fit_mag, fit_mag_ellipsoid
 from mavcal.calib.noise import NoiseReport, allan_noise
+from mavcal.calib.pipeline import FitPolicy, Recording, fit_recording
 from mavcal.calib.results import CalibrationFit, SensorFit
 from mavcal.calib.segments import (
     Motion,
@@ -23,14 +23,14 @@ from mavcal.calib.segments import (
 
 __all__ = [
     "AttitudeCheck",
+    "AttitudeSettings",
     "CalibrationFit",
     "ManeuverError",
     "Motion",
     "NoiseReport",
-    "Prepared",
+    "FitPolicy",
     "SensorFit",
     "StaticPose",
-    "Sweep",
     "allan_noise",
     "check_attitude",
     "find_motions",
@@ -38,14 +38,13 @@ __all__ = [
     "fit_accel_hybrid",
     "fit_accel_offset_scale",
     "fit_accel_regression",
-    "fit_all",
     "fit_gyro",
     "fit_gyro_bias",
     "fit_mag",
     "fit_mag_ellipsoid",
-    "prepare",
-    "run_ekf",
+    "fit_recording",
+    "Recording",
+    "score",
     "sweep_samples",
     "truncation_corrected",
-    "verify_attitude",
 ]

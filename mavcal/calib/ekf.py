@@ -1,40 +1,26 @@
-"""The attitude check: the paper's EKF (eqs. 10-14) over a recording, against the rig's encoders.
+"""The paper's attitude EKF (eqs. 10-14), made robust the way flight firmware is.
 
 State xi = [q, omega]: q the body-to-NED quaternion (scalar first), omega the body rate. Dynamics
-q' = 1/2 Q(omega) q, omega' = w (eqs. 11-12). Measurements z = [accelerometer, magnetometer, gyro]
-with h = [R_BE(q) [0, 0, -g], R_BE(q) m_E, omega] (eq. 14 in our sign: level reads -g on z).
-filterpy's ExtendedKalmanFilter does the algebra; the samples are block-averaged to about 50 Hz so
-a minute of data takes about a second. The heading reference is aligned first: the earth field m_E
-is taken in the rig's frame from the first still second (the rig's yaw zero is not magnetic north).
+q' = 1/2 Q(omega) q, omega' = w (eqs. 11-12); filterpy's ExtendedKalmanFilter propagates them.
+Measurements, fused one sensor at a time: the gyro (h = omega), the accelerometer (h = R_BE(q) [0, 0, -g],
+eq. 14 in our sign: level reads -g on z) and the compass as a heading only (the azimuth of R_EB(q) m_B
+against the field's, as ArduPilot's EKF3 does when it fuses a magnetic yaw): an uncalibrated compass's hard
+iron then tilts no roll or pitch. Every fusion is innovation-gated: an innovation beyond ``gate`` sigma of
+its predicted spread is fused with its noise inflated (Huber's M-estimate) so that its correction is no
+larger than one on the gate: one bad sensor slows the filter down, and a large error still shrinks at a
+steady rate instead of being ignored (hard gating) or trusted (no gating) until the filter turns over.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.spatial.transform import Rotation
 
-from mavcal.calib.noise import NoiseReport
-from mavcal.calib.segments import truncation_corrected
-from mavcal.conventions.frames import G0, euler_from_r_be, rotation_be
-from mavcal.conventions.jsonable import jsonable
-from mavcal.conventions.sensor_model import Affine3
-from mavcal.errors import InputError
-from mavcal.samples import RigLog, Series
-
-AXES = ("roll", "pitch", "yaw")
-#: Measurement noise floors (SI): keep the filter sane when a sensor reads noise-free.
-SIGMA_FLOOR = {"acc": 0.005, "gyro": 2e-4, "mag": 1e-3}
-#: Angular-acceleration process noise of the rate state, rad/s^2/sqrt(Hz).
-RATE_WALK = 20.0
-#: Attitude process noise as a rate error, rad/s: ArduPilot EKF3's EK3_GYRO_P_NSE default. It stands for
-#: the gyro's model errors, so that accelerometer and compass keep correcting the attitude instead of
-#: the filter integrating an uncalibrated gyro's scale error without bound.
-GYRO_PROCESS_NOISE = 0.015
+from mavcal.conventions.frames import G0, euler_from_r_be
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -88,220 +74,117 @@ class _AttitudeEKF(ExtendedKalmanFilter):
         self.x[:4, 0] = qn / np.linalg.norm(qn)
 
 
-def run_ekf(
-    dt: float,
-    acc: np.ndarray,
-    gyro: np.ndarray,
-    mag: np.ndarray,
-    field_ned: np.ndarray,
-    sigma: dict[str, np.ndarray],
-    *,
-    g: float = G0,
-    q0: np.ndarray | None = None,
-) -> np.ndarray:
-    """Euler (N, 3) (roll, pitch, yaw) of R_BE estimated from calibrated samples on a uniform grid."""
-    n = len(acc)
-    gravity = np.array([0.0, 0.0, -g])
-    if q0 is None:
-        r_eb, _ = Rotation.align_vectors([gravity, field_ned], [acc[0], mag[0]], weights=[100.0, 1.0])
-        x, y, z, w = r_eb.as_quat()
-        q0 = np.array([w, x, y, z])
-    ekf = _AttitudeEKF(dim_x=7, dim_z=9)
+@dataclass(frozen=True)
+class FilterSettings:
+    """The filter's tuning; each default says where it comes from."""
+
+    #: local gravity magnitude, m/s² (the one the accelerometer was calibrated against)
+    gravity: float = G0
+    #: attitude process noise as a rate error, rad/s: EKF3's EK3_GYRO_P_NSE default. It stands for the gyro's
+    #: model errors, so the accelerometer and compass keep correcting the attitude
+    gyro_process_noise: float = 0.015
+    #: angular-acceleration process noise of the rate state, rad/s²/sqrt(Hz) (the rig turns at up to 180 deg/s)
+    rate_walk: float = 20.0
+    #: measurement noise floors (SI; heading in rad). They stand for what the sensor noise leaves out: an
+    #: accelerometer's residual model error and the rig's vibration (5 mg), a compass's residual soft iron and
+    #: the servos' fields (2 deg of heading). Measured on the nine maneuvers (synthetic, MPU-6050 class): with
+    #: the true calibration 0.06 deg RMS (0.16 max) against 0.08 (0.28) at the noise-only floors of 0.5 mg and
+    #: 0.2 deg; uncalibrated 3.9-4.4 deg RMS against 5.9-6.5.
+    acc_sigma_floor: float = 0.05
+    gyro_sigma_floor: float = 2e-4
+    heading_sigma_floor: float = np.deg2rad(2.0)
+    #: innovation gate in sigma of the predicted innovation (EKF3's EK3_*_I_GATE defaults are 3-5 sigma)
+    gate: float = 5.0
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """Calibrated samples on the filter's uniform grid; ``mag_fresh`` marks the steps with a new compass reading."""
+
+    dt: float
+    acc: np.ndarray  #: (N, 3) m/s²
+    gyro: np.ndarray  #: (N, 3) rad/s
+    mag: np.ndarray  #: (N, 3) gauss (only rows with mag_fresh are used)
+    mag_fresh: np.ndarray  #: (N,) bool
+    sigma_acc: np.ndarray  #: (3,) per-step noise
+    sigma_gyro: np.ndarray  #: (3,)
+    sigma_mag: float  #: per-reading noise, gauss
+
+
+@dataclass(frozen=True)
+class FilterRun:
+    euler: np.ndarray  #: (N, 3) (roll, pitch, yaw) of R_BE
+    gated: dict[str, int]  #: per sensor, how many fusions hit the innovation gate
+
+
+def _gated_update(ekf: ExtendedKalmanFilter, y: np.ndarray, h: np.ndarray, r: np.ndarray, gate: float) -> bool:
+    """One Kalman update with innovation y, Jacobian h and noise covariance r (diagonal); True if gated."""
+    p = ekf.P
+    ph = p @ h.T
+    s = h @ ph + r
+    ratio = float(np.max(y**2 / (gate**2 * np.diag(s))))
+    gated = ratio > 1.0
+    if gated:  # Huber: inflate the noise so the correction stays the size of one at the gate, whatever y is
+        r = r + np.diag(np.diag(s)) * (np.sqrt(ratio) - 1.0)
+        s = h @ ph + r
+    k = ph @ np.linalg.inv(s)
+    ekf.x = ekf.x + k @ y[:, None]
+    ikh = np.eye(len(p)) - k @ h
+    ekf.P = ikh @ p @ ikh.T + k @ r @ k.T
+    ekf.x[:4, 0] /= np.linalg.norm(ekf.x[:4, 0])
+    return gated
+
+
+def _left_perturbation(q: np.ndarray) -> np.ndarray:
+    """d q / d theta (4, 3) for q -> dq(theta) * q, theta a small rotation in the earth frame."""
+    w, v = q[0], q[1:]
+    return 0.5 * np.vstack([-v, w * np.eye(3) - _skew(v)])
+
+
+def _heading(q: np.ndarray, mag_b: np.ndarray, field_ned: np.ndarray) -> tuple[float, np.ndarray]:
+    """(innovation, Jacobian (1, 4)) of the compass heading: the field's azimuth minus the azimuth of
+    R_EB(q) m_B (what the estimate predicts), and the predicted azimuth's derivative by q."""
+    r_eb = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+    m = r_eb.apply(mag_b)
+    x, y = m[0], m[1]
+    predicted = np.arctan2(y, x)
+    innovation = float(wrap(np.arctan2(field_ned[1], field_ned[0]) - predicted))
+    # d(azimuth)/d(theta): m -> m + theta x m, so d m = -[m]x d theta; d theta / d q = pinv(dq/dtheta) = 4 G^T
+    d_theta = np.array([-y, x, 0.0]) / (x * x + y * y) @ (-_skew(m))
+    return innovation, (d_theta @ (4 * _left_perturbation(q).T))[None, :]
+
+
+def run_ekf(data: Measurements, field_ned: np.ndarray, q0: np.ndarray, settings: FilterSettings) -> FilterRun:
+    """Attitude of every grid step from calibrated measurements, starting at q0 (body-to-NED, scalar first)."""
+    n, dt = len(data.acc), data.dt
+    gravity = np.array([0.0, 0.0, -settings.gravity])
+    ekf = _AttitudeEKF(dim_x=7, dim_z=3)
     ekf.dt = dt
-    ekf.x = np.concatenate([q0, gyro[0]])[:, None]
-    ekf.P = np.diag([1e-2] * 4 + [1e-2] * 3)
-    ekf.Q = np.diag([(GYRO_PROCESS_NOISE * dt / 2) ** 2] * 4 + [RATE_WALK**2 * dt] * 3)
-    ekf.R = np.diag(np.concatenate([sigma["acc"] ** 2, sigma["mag"] ** 2, sigma["gyro"] ** 2]))
-
-    h_jac = np.zeros((9, 7))
-    h_jac[6:, 4:] = np.eye(3)
-    h_val = np.zeros((9, 1))
-
-    def jac(x: np.ndarray) -> np.ndarray:  # filterpy calls jac then hx at the same prior state
-        q = x[:4, 0]
-        a, h_jac[:3, :4] = rotate_to_body(q, gravity)
-        m, h_jac[3:6, :4] = rotate_to_body(q, field_ned)
-        h_val[:3, 0], h_val[3:6, 0], h_val[6:, 0] = a, m, x[4:, 0]
-        return h_jac
-
-    def hx(x: np.ndarray) -> np.ndarray:
-        return h_val
-
-    z = np.concatenate([acc, mag, gyro], axis=1)
+    ekf.x = np.concatenate([q0, data.gyro[0]])[:, None]
+    ekf.P = np.diag([1e-4] * 4 + [1e-2] * 3)
+    ekf.Q = np.diag([(settings.gyro_process_noise * dt / 2) ** 2] * 4 + [settings.rate_walk**2 * dt] * 3)
+    r_gyro = np.diag(np.maximum(data.sigma_gyro, settings.gyro_sigma_floor) ** 2)
+    r_acc = np.diag(np.maximum(data.sigma_acc, settings.acc_sigma_floor) ** 2)
+    h_gyro = np.hstack([np.zeros((3, 4)), np.eye(3)])
+    horizontal = float(np.hypot(field_ned[0], field_ned[1]))
+    r_heading = np.array([[max(data.sigma_mag / horizontal, settings.heading_sigma_floor) ** 2]])
+    gated = {"acc": 0, "gyro": 0, "mag": 0}
     quats = np.empty((n, 4))
     for k in range(n):
         if k:
-            ekf.predict(u=gyro[k])
-        ekf.update(z[k][:, None], jac, hx)
-        ekf.x[:4, 0] /= np.linalg.norm(ekf.x[:4, 0])
+            ekf.predict(u=data.gyro[k])
+        gated["gyro"] += _gated_update(ekf, data.gyro[k] - ekf.x[4:, 0], h_gyro, r_gyro, settings.gate)
+        q = ekf.x[:4, 0]
+        a, h_acc = rotate_to_body(q, gravity)
+        gated["acc"] += _gated_update(ekf, data.acc[k] - a, np.hstack([h_acc, np.zeros((3, 3))]), r_acc, settings.gate)
+        if data.mag_fresh[k]:
+            y, h_q = _heading(ekf.x[:4, 0], data.mag[k], field_ned)
+            h = np.hstack([h_q, np.zeros((1, 3))])
+            gated["mag"] += _gated_update(ekf, np.array([y]), h, r_heading, settings.gate)
         quats[k] = ekf.x[:4, 0]
     r_eb = Rotation.from_quat(quats[:, [1, 2, 3, 0]])
-    return euler_from_r_be(r_eb.inv())
+    return FilterRun(euler_from_r_be(r_eb.inv()), gated)
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-@dataclass(frozen=True)
-class ManeuverError:
-    """Attitude error (estimate - encoders) over one maneuver, degrees."""
-
-    segment: int
-    axis: str  #: the joint that moved most
-    amplitude_deg: float  #: signed peak excursion of that joint
-    max_deg: np.ndarray  #: (3,) roll, pitch, yaw
-    rms_deg: np.ndarray  #: (3,)
-    cross_axis_deg: float  #: largest error of the two axes that were not commanded
-
-
-@dataclass(frozen=True)
-class AttitudeCheck:
-    label: str
-    maneuvers: list[ManeuverError]
-    max_deg: np.ndarray  #: (3,) over every plan segment (the still lead-in excluded)
-    rms_deg: np.ndarray
-    field_ned: np.ndarray
-    extras: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def worst_max_deg(self) -> float:
-        return float(np.max(self.max_deg))
-
-    @property
-    def worst_rms_deg(self) -> float:
-        return float(np.max(self.rms_deg))
-
-    def to_dict(self) -> dict[str, Any]:
-        return jsonable(
-            {
-                "label": self.label,
-                "max_deg": self.max_deg,
-                "rms_deg": self.rms_deg,
-                "field_ned_gauss": self.field_ned,
-                "maneuvers": [
-                    {
-                        "segment": m.segment,
-                        "axis": m.axis,
-                        "amplitude_deg": m.amplitude_deg,
-                        "max_deg": m.max_deg,
-                        "rms_deg": m.rms_deg,
-                        "cross_axis_deg": m.cross_axis_deg,
-                    }
-                    for m in self.maneuvers
-                ],
-                **self.extras,
-            }
-        )
-
-
-def _bin_mean(t: np.ndarray, xyz: np.ndarray, t0: float, dt: float, n: int) -> np.ndarray:
-    """Block averages on the blocks [t0 + k dt, t0 + (k+1) dt), k < n, and their mean sample times.
-
-    Values are interpolated to the block centres from the blocks' mean times, so every sensor
-    lands on the same instants (empty blocks included).
-    """
-    k = np.floor((t - t0) / dt).astype(int)
-    ok = (k >= 0) & (k < n)
-    counts = np.bincount(k[ok], minlength=n)
-    have = counts > 0
-    if have.sum() < 2:
-        raise InputError("attitude check: a sensor has fewer than 2 samples in the recording")
-    t_mean = np.bincount(k[ok], weights=t[ok], minlength=n)[have] / counts[have]
-    sums = np.stack([np.bincount(k[ok], weights=xyz[ok, a], minlength=n) for a in range(3)], axis=1)
-    mean = sums[have] / counts[have, None]
-    centres = t0 + (np.arange(n) + 0.5) * dt
-    return np.stack([np.interp(centres, t_mean, mean[:, a]) for a in range(3)], axis=1)
-
-
-def check_attitude(
-    euler_est: np.ndarray,
-    euler_ref: np.ndarray,
-    segment: np.ndarray,
-    *,
-    label: str = "",
-    field_ned: np.ndarray | None = None,
-    min_excursion: float = np.radians(2.0),
-) -> AttitudeCheck:
-    """Per-maneuver max/RMS error and cross-axis error of an estimate against the encoder attitude."""
-    err = np.degrees(wrap(euler_est - euler_ref))
-    maneuvers = []
-    for s in np.unique(segment[segment >= 0]):
-        sel = segment == s
-        excursion = wrap(euler_ref[sel] - euler_ref[sel][0])
-        peak = np.abs(excursion).max(axis=0)
-        if peak.max() < min_excursion:
-            continue
-        axis = int(np.argmax(peak))
-        e = err[sel]
-        others = [a for a in range(3) if a != axis]
-        maneuvers.append(
-            ManeuverError(
-                segment=int(s),
-                axis=AXES[axis],
-                amplitude_deg=float(np.degrees(excursion[np.argmax(np.abs(excursion[:, axis])), axis])),
-                max_deg=np.abs(e).max(axis=0),
-                rms_deg=np.sqrt(np.mean(e**2, axis=0)),
-                cross_axis_deg=float(np.abs(e[:, others]).max()),
-            )
-        )
-    scored = err[segment >= 0] if np.any(segment >= 0) else err  # the still lead-in is the filter's settling
-    return AttitudeCheck(
-        label=label,
-        maneuvers=maneuvers,
-        max_deg=np.abs(scored).max(axis=0),
-        rms_deg=np.sqrt(np.mean(scored**2, axis=0)),
-        field_ned=field_ned if field_ned is not None else np.full(3, np.nan),
-    )
-
-
-def verify_attitude(
-    acc: Series,
-    gyro: Series,
-    mag: Series,
-    rig: RigLog,
-    fc_to_host: Callable[[np.ndarray], np.ndarray],
-    calibration: dict[str, Affine3],
-    *,
-    noise: dict[str, NoiseReport] | None = None,
-    label: str = "",
-    rate_hz: float = 50.0,
-    align_seconds: float = 1.0,
-    g: float = G0,
-) -> AttitudeCheck:
-    """Run the EKF over a recording of the verify maneuvers with the given calibration and score it.
-
-    ``calibration`` maps "acc", "gyro", "mag" to the Affine3 (K, b) to apply (missing: identity, the
-    sensor as the FC sent it). ``noise`` gives the EKF its measurement noise (Allan step); without it
-    the noise floors are used. The first ``align_seconds`` must be still: they fix the heading.
-    """
-    series = {"acc": acc, "gyro": gyro, "mag": mag}
-    t0 = max(s.t_fc[0] for s in series.values())
-    t1 = min(s.t_fc[-1] for s in series.values())
-    dt = 1.0 / rate_hz
-    n = int((t1 - t0) / dt)
-    if n < 10:
-        raise InputError(f"attitude check: the three sensors overlap for only {max(t1 - t0, 0):.2f} s")
-    data = {}
-    for name, s in series.items():
-        y = _bin_mean(np.asarray(s.t_fc, float), truncation_corrected(s.xyz, s.quantum), t0, dt, n)
-        data[name] = calibration.get(name, Affine3()).apply(y)
-    grid_host = np.asarray(fc_to_host(t0 + (np.arange(n) + 0.5) * dt), float)
-    joints = np.unwrap(np.asarray(rig.joints, float), axis=0)
-    ref = np.stack([np.interp(grid_host, rig.t_host, joints[:, a]) for a in range(3)], axis=1)
-    idx = np.clip(np.searchsorted(rig.t_host, grid_host), 0, len(rig) - 1)
-    segment = np.asarray(rig.segment)[idx]
-    m = max(2, int(align_seconds * rate_hz))
-    field_ned = rotation_be(ref[:m].mean(axis=0)).inv().apply(data["mag"][:m].mean(axis=0))
-    sigma = {}
-    for name in series:
-        floor = np.full(3, SIGMA_FLOOR[name])
-        measured = noise[name].std_of_average(dt) if noise and name in noise else floor
-        sigma[name] = np.maximum(measured, floor)
-    gravity = np.array([0.0, 0.0, -g])
-    r_eb, _ = Rotation.align_vectors(
-        [gravity, field_ned], [data["acc"][:m].mean(axis=0), data["mag"][:m].mean(axis=0)], weights=[100.0, 1.0]
-    )
-    x, y, z, w = r_eb.as_quat()
-    est = run_ekf(dt, data["acc"], data["gyro"], data["mag"], field_ned, sigma, g=g, q0=np.array([w, x, y, z]))
-    return check_attitude(est, ref, segment, label=label, field_ned=field_ned)

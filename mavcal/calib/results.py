@@ -89,10 +89,12 @@ class SensorFit:
 
 @dataclass(frozen=True)
 class CalibrationFit:
-    """Every sensor fit of one calibration run, keyed by (sensor, instance)."""
+    """Every sensor fit of one calibration run, keyed by (sensor, instance), and the rig's own errors
+    (a mavcal.calib.rig_model.RigGeometry, None when the rig was taken as nominal)."""
 
     fits: dict[tuple[str, int], SensorFit]
     warnings: tuple[str, ...] = ()
+    rig: Any = None
 
     def get(self, sensor: str, instance: int = 0) -> SensorFit | None:
         return self.fits.get((sensor, instance))
@@ -101,4 +103,5 @@ class CalibrationFit:
         return {
             "fits": [f.to_dict() for f in self.fits.values()],
             "warnings": list(self.warnings),
+            "rig": self.rig.to_dict() if self.rig is not None else None,
         }

@@ -1,15 +1,14 @@
 """Cut a plan run into what the fits need: static poses and the motions between them.
 
 A pose counts as static where the rig says so (no servo moving, no joint rate) AND the IMU agrees
-(imu_tk-style: windowed variance below k times the typical static variance). Times are keyed on the
-FC timestamps, mapped to host time through the bridge's clock mapping ``fc_to_host``. Transients are
+(imu_tk-style: windowed variance below k times the typical static variance). Everything is timed on the
+FC's clock: the rig log's ``t_fc`` (mavcal.calib.timebase puts the servos' samples there). Transients are
 trimmed at both ends (the firmware's 20 Hz low-pass settles in about 50 ms). Means of int16 streams
 are corrected for the firmware's truncation toward zero.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,8 +18,6 @@ from scipy.stats import norm
 from mavcal.conventions.frames import body_rates
 from mavcal.errors import InputError
 from mavcal.samples import RigLog, Series
-
-ClockMap = Callable[[np.ndarray], np.ndarray]
 
 #: A joint that ends within this of where it started (a few encoder steps of settling) did not move.
 SINGLE_JOINT_TOL = np.deg2rad(0.5)
@@ -174,9 +171,17 @@ def _longest_true(mask: np.ndarray) -> slice:
     return best
 
 
+def rig_time(rig: RigLog) -> np.ndarray:
+    """The rig log's sample times on the FC clock; an InputError if it was never aligned to it."""
+    if rig.t_fc is None or len(rig.t_fc) != len(rig) or not np.all(np.isfinite(rig.t_fc)):
+        raise InputError("the rig log is not on the FC's clock (align it first: mavcal.calib.timebase.align_rig)")
+    return np.asarray(rig.t_fc, float)
+
+
 def _check(rig: RigLog, series: Series) -> None:
     if len(rig) < 2:
         raise InputError("rig log has fewer than 2 samples: nothing to segment")
+    rig_time(rig)
     if len(series) < 2:
         raise InputError(f"{series.sensor} series from {series.source} has fewer than 2 samples")
     if np.any(np.diff(series.t_fc) < 0):
@@ -186,7 +191,6 @@ def _check(rig: RigLog, series: Series) -> None:
 def find_statics(
     rig: RigLog,
     series: Series,
-    fc_to_host: ClockMap,
     *,
     trim: float = 0.05,
     settle: float = 0.1,
@@ -204,18 +208,17 @@ def find_statics(
     joints = np.unwrap(np.asarray(rig.joints, float), axis=0)
     still = _rig_still(rig, rate_tol)
     seg = np.asarray(rig.segment)
-    t_host = np.asarray(fc_to_host(np.asarray(series.t_fc, float)), float)
+    t_rig = rig_time(rig)
     xyz = truncation_corrected(series.xyz, series.quantum)
     candidates = []
     t_fc = np.asarray(series.t_fc, float)
     for i0, i1 in _runs(still, seg):
-        # trims are FC (bench) seconds: the host clock may run slower than the FC's (a sped-up bench)
-        f0, f1 = np.interp([rig.t_host[i0], rig.t_host[i1 - 1]], t_host, t_fc)
-        sel = np.flatnonzero((t_fc >= f0 + settle + trim) & (t_fc <= f1 - trim))
-        h0, h1 = np.interp([f0 + settle + trim, f1 - trim], t_fc, t_host)
+        f0, f1 = t_rig[i0], t_rig[i1 - 1]
+        h0, h1 = f0 + settle + trim, f1 - trim
+        sel = np.flatnonzero((t_fc >= h0) & (t_fc <= h1))
         if sel.size >= min_samples:
             rig_sel = np.arange(i0, i1)
-            inside = rig_sel[(rig.t_host[rig_sel] >= h0) & (rig.t_host[rig_sel] <= h1)]
+            inside = rig_sel[(t_rig[rig_sel] >= h0) & (t_rig[rig_sel] <= h1)]
             candidates.append((int(seg[i0]), sel, inside if inside.size else rig_sel))
     if not candidates:
         return []
@@ -237,9 +240,10 @@ def _pose(series: Series, index: int, x: np.ndarray, t: np.ndarray, euler: np.nd
     cov = np.cov(x.T, ddof=1) if n > 1 else np.zeros((3, 3))
     std = np.sqrt(np.diag(cov))
     cov_mean = cov * correlation_factor(x) / n
-    undithered = bool(series.quantum > 0 and np.any(np.ptp(x, axis=0) == 0))  # one step only: mean within q
-    if undithered:
-        cov_mean = cov_mean + np.eye(3) * series.quantum**2 / 12
+    step = max(series.quantum, series.resolution)
+    undithered = bool(step > 0 and np.any(np.ptp(x, axis=0) == 0))  # one step only: mean within q
+    # noise below the step does not dither it: the mean keeps a quantisation error of about step/sqrt(12)
+    cov_mean = cov_mean + np.diag(np.where(std < step, step**2 / 12, 0.0))
     mean = x.mean(axis=0)
     if series.quantum > 0:  # x holds midpoints; refine each axis by the interval likelihood
         mean = np.array([truncated_gaussian_mean(x[:, a], series.quantum) for a in range(3)])
@@ -269,7 +273,7 @@ def rotation_from_joints(joints: np.ndarray) -> np.ndarray:
 
 
 def find_motions(
-    rig: RigLog, gyro: Series, statics: list[StaticPose], fc_to_host: ClockMap, *, min_angle: float = 0.05
+    rig: RigLog, gyro: Series, statics: list[StaticPose], *, min_angle: float = 0.05
 ) -> list[Motion]:
     """The rotations between consecutive static poses of the gyro: gyro integral vs rig rotation.
 
@@ -278,6 +282,7 @@ def find_motions(
     """
     _check(rig, gyro)
     joints = np.unwrap(np.asarray(rig.joints, float), axis=0)
+    t_rig = rig_time(rig)
     t_fc = np.asarray(gyro.t_fc, float)
     y = truncation_corrected(gyro.xyz, gyro.quantum)
     motions = []
@@ -286,8 +291,7 @@ def find_motions(
         sel = np.flatnonzero((t_fc >= a_end) & (t_fc <= b_start))
         if sel.size < 3:
             continue
-        h0, h1 = fc_to_host(np.array([a_end, b_start]))
-        between = np.flatnonzero((rig.t_host > h0) & (rig.t_host < h1))
+        between = np.flatnonzero((t_rig > a_end) & (t_rig < b_start))
         path = np.vstack([a.euler, joints[between], b.euler])
         delta = b.euler - a.euler
         if np.max(np.abs(path - a.euler)) < min_angle:
@@ -312,7 +316,7 @@ def find_motions(
     return motions
 
 
-def sweep_samples(rig: RigLog, series: Series, fc_to_host: ClockMap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sweep_samples(rig: RigLog, series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every sample of a sensor with the rig's attitude at its time (for continuous magnetometer sweeps).
 
     Returns (xyz (N, 3) truncation-corrected, euler (N, 3) interpolated joint angles, segment (N,));
@@ -320,9 +324,10 @@ def sweep_samples(rig: RigLog, series: Series, fc_to_host: ClockMap) -> tuple[np
     """
     _check(rig, series)
     joints = np.unwrap(np.asarray(rig.joints, float), axis=0)
-    t = np.asarray(fc_to_host(np.asarray(series.t_fc, float)), float)
-    inside = (t >= rig.t_host[0]) & (t <= rig.t_host[-1])
+    t_rig = rig_time(rig)
+    t = np.asarray(series.t_fc, float)
+    inside = (t >= t_rig[0]) & (t <= t_rig[-1])
     t = t[inside]
-    euler = np.stack([np.interp(t, rig.t_host, joints[:, a]) for a in range(3)], axis=1)
-    idx = np.clip(np.searchsorted(rig.t_host, t), 0, len(rig) - 1)
+    euler = np.stack([np.interp(t, t_rig, joints[:, a]) for a in range(3)], axis=1)
+    idx = np.clip(np.searchsorted(t_rig, t), 0, len(rig) - 1)
     return truncation_corrected(series.xyz, series.quantum)[inside], euler, np.asarray(rig.segment)[idx]

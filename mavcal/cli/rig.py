@@ -2,7 +2,7 @@
 
 mavcal rig setup [--rig PORT] [--baud N]            first run: servo IDs and baud, zero pose, station rig config
 mavcal rig check [--rig PORT | --rig-config FILE]   ping, read, print joint angles, a small test motion
-mavcal rig zero [--rig-config FILE]                 record the present pose as zero in the config
+mavcal rig zero [--rig-config FILE] [--level-pitch DEG]  record the present pose as zero (and a level's pitch there)
 (without --rig/--rig-config: the station's rig config, else the rig found on the serial ports; rig/discovery.py)
 mavcal plan show NAME|FILE [--rig-config FILE]      the plan's segments and the rig time it needs
 """
@@ -31,6 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     zero = rig_sub.add_parser("zero", help="record the present pose (torque off, set by hand) as zero")
     zero.add_argument("--rig-config", metavar="FILE", help="rig config TOML to update (default: the station's)")
     zero.add_argument("--rig", metavar="PORT", help="serial port (overrides the config's bus.port)")
+    zero.add_argument(
+        "--level-pitch", type=float, metavar="DEG", help="the plate's pitch a level reads at this zero (nose up +)"
+    )
+    zero.add_argument("--level-sigma", type=float, default=0.05, metavar="DEG", help="the level's 1-sigma (0.05)")
     zero.set_defaults(func=_zero)
 
     plan = sub.add_parser("plan", help="motion plans")
@@ -110,7 +114,8 @@ def _zero(args: argparse.Namespace) -> int:
         cfg = cfg.with_port(args.rig)
     zeros = read_zero(cfg, {a: cfg.joints[a].id for a in AXES})
     joints = {a: replace(cfg.joints[a], zero=zeros[a]) for a in AXES}
-    config.save(replace(cfg, joints=joints), path)
+    level = {"level_pitch_deg": args.level_pitch, "level_sigma_deg": args.level_sigma}
+    config.save(replace(cfg, joints=joints, **(level if args.level_pitch is not None else {})), path)
     print(f"zero recorded in {path}: " + ", ".join(f"{a} {zeros[a]}" for a in AXES))
     return 0
 

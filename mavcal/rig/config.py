@@ -19,6 +19,13 @@ Schema (every key optional; the values shown are the defaults)::
     min_deg = -180.0               # joint limits (pitch defaults to +-90); cables may need less
     max_deg = 180.0
 
+    [level]                        # optional: a level reference measured on the plate at the joints' zero
+    pitch_deg = 0.12               # the plate's pitch a (digital) level reads there, nose up positive
+    sigma_deg = 0.05               # that level's 1-sigma
+
+The calibration estimates the pitch joint's zero itself (mavcal.calib.rig_model); a level reference
+tightens it. The roll and yaw zeros are the sensors' mounting and the heading reference: no data see them.
+
 Angles are in degrees in the file (people write it) and radians in :class:`RigConfig`'s helpers.
 At 57600 baud one sync-read of the three servos takes about 17 ms on the wire, so polls top out near
 50 Hz; for faster polling set the servos' Baud Rate(8) to 1 Mbps (e.g. with Dynamixel Wizard) and
@@ -70,6 +77,8 @@ class RigConfig:
     settle_tolerance_steps: int = 4
     poll_rate_hz: float = 50.0
     joints: dict[str, JointConfig] = field(default_factory=_default_joints)
+    level_pitch_deg: float | None = None  #: measured plate pitch at the joints' zero (None: not measured)
+    level_sigma_deg: float = 0.05
 
     def ids(self) -> np.ndarray:
         """Servo IDs in (roll, pitch, yaw) order."""
@@ -100,7 +109,11 @@ class RigConfig:
                 "poll_rate_hz": self.poll_rate_hz,
             },
             "joints": {a: vars(self.joints[a]).copy() for a in AXES},
-        }
+        } | (
+            {"level": {"pitch_deg": self.level_pitch_deg, "sigma_deg": self.level_sigma_deg}}
+            if self.level_pitch_deg is not None
+            else {}
+        )
 
 
 def load(path: str | Path) -> RigConfig:
@@ -115,11 +128,12 @@ def save(config: RigConfig, path: str | Path) -> None:
 def from_dict(data: dict, source: str = "rig config") -> RigConfig:
     """Build a RigConfig from parsed TOML, checking every key, type and range."""
     top = tomlfile.Table(data, source)
-    top.only("bus", "motion", "joints")
-    bus, motion, joints_t = top.table("bus"), top.table("motion"), top.table("joints")
+    top.only("bus", "motion", "joints", "level")
+    bus, motion, joints_t, level = top.table("bus"), top.table("motion"), top.table("joints"), top.table("level")
     bus.only("port", "baud")
     motion.only("profile_velocity_dps", "profile_acceleration_dps2", "settle_tolerance_steps", "poll_rate_hz")
     joints_t.only(*AXES)
+    level.only("pitch_deg", "sigma_deg")
     d = RigConfig()
     baud = bus.get("baud", int, d.baud)
     if baud not in BAUD_RATES:
@@ -155,4 +169,6 @@ def from_dict(data: dict, source: str = "rig config") -> RigConfig:
         settle_tolerance_steps=motion.get("settle_tolerance_steps", int, d.settle_tolerance_steps, lo=0, hi=100),
         poll_rate_hz=motion.get("poll_rate_hz", float, d.poll_rate_hz, lo=1.0, hi=500.0),
         joints=joints,
+        level_pitch_deg=level.get("pitch_deg", float, None, lo=-10.0, hi=10.0),
+        level_sigma_deg=level.get("sigma_deg", float, d.level_sigma_deg, lo=1e-4, hi=5.0),
     )

@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavcal.calib.attitude import AttitudeCheck
 from mavcal.calib.noise import NoiseReport, allan_noise
+from mavcal.calib.pipeline import Recording
 from mavcal.conventions.frames import specific_force
-from mavcal.service.fitting import FitInput
-from mavcal.service.phase import Phase
 
 MAX_POINTS = 3000
 
 
-def noise_reports(data: FitInput) -> dict[str, NoiseReport]:
+def noise_reports(data: Recording) -> dict[str, NoiseReport]:
     """Allan deviation of the primary sensors over the longest still pose of the phase (raw data)."""
     out = {}
     for sensor in ("acc", "gyro", "mag"):
@@ -32,7 +32,7 @@ def _decimate(x: np.ndarray) -> np.ndarray:
     return x[::step]
 
 
-def fit_plot_data(fit_input: FitInput, fit, noise: dict[str, NoiseReport]) -> dict:
+def fit_plot_data(fit_input: Recording, fit, noise: dict[str, NoiseReport]) -> dict:
     data: dict[str, np.ndarray] = {}
     for (sensor, inst), f in fit.fits.items():
         raw = fit_input.series[(sensor, inst)]
@@ -57,19 +57,15 @@ def fit_plot_data(fit_input: FitInput, fit, noise: dict[str, NoiseReport]) -> di
     return data
 
 
-def maneuver_plot_data(before: Phase, after: Phase, est_before, est_after) -> dict:
+def maneuver_plot_data(before: AttitudeCheck, after: AttitudeCheck) -> dict:
     """Per maneuver of the after phase: time from its start, encoder reference, EKF before and after (deg)."""
-    from mavcal.service.verification import aligned, maneuvers
-
     data: dict[str, np.ndarray] = {}
-    pairs = zip(maneuvers(before), maneuvers(after), strict=False)
-    for k, ((_, _, idx_b), (_, _, idx_a)) in enumerate(pairs):
-        t_a = after.rig.t_host[idx_a]
-        t_b = before.rig.t_host[idx_b]
-        rel = t_a - t_a[0]
+    for k, (m_b, m_a) in enumerate(zip(before.maneuvers, after.maneuvers, strict=False)):
+        a, b = slice(*m_a.span), slice(*m_b.span)
+        rel = after.t[a] - after.t[a][0]
         data[f"man_{k}_t"] = rel
-        data[f"man_{k}_ref"] = np.rad2deg(after.rig.joints[idx_a])
-        data[f"man_{k}_after"] = np.rad2deg(aligned(*est_after, after)[idx_a])
-        est_b = np.rad2deg(aligned(*est_before, before)[idx_b])
-        data[f"man_{k}_before"] = np.column_stack([np.interp(rel, t_b - t_b[0], col) for col in est_b.T])
+        data[f"man_{k}_ref"] = np.rad2deg(after.reference[a])
+        data[f"man_{k}_after"] = np.rad2deg(after.estimate[a])
+        t_b = before.t[b] - before.t[b][0]
+        data[f"man_{k}_before"] = np.column_stack([np.interp(rel, t_b, np.rad2deg(c)) for c in before.estimate[b].T])
     return data

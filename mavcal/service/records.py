@@ -71,6 +71,7 @@ class CalibrationRecord:
     projection: dict[str, Any] | None = None  #: values, reboot, losses, notes; or error
     upload: dict[str, Any] | None = None  #: changed, rebooted, post_steps, notes
     noise: dict[str, Any] = field(default_factory=dict)
+    rig: dict[str, Any] | None = None  #: the rig's own errors as it calibrated itself (mavcal.calib.rig_model)
     outcome: dict[str, Any] | None = None  #: exit_code, error, phase
     extras: dict[str, Any] = field(default_factory=dict)
 

@@ -135,7 +135,7 @@ def build_report(session: Path) -> Path:
     maneuvers = verification.get("maneuvers", [])
     man_rows = []
     for m in maneuvers:
-        for label in ("before", "after", "full_fit", "autopilot_before", "autopilot_after"):
+        for label in ("ekf_before", "ekf_after", "ekf_full_fit", "autopilot_before", "autopilot_after"):
             e = m.get(label)
             if e:
                 man_rows.append([m["name"], label, f"{e['rms_deg']:.3f}", f"{e['max_deg']:.3f}"])

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from mavcal import __version__
+from mavcal.calib.pipeline import FitPolicy, Recording, fit_recording
 from mavcal.errors import (
     LinkError,
     MavcalError,
@@ -32,7 +33,7 @@ from mavcal.errors import (
     VerificationError,
 )
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
-from mavcal.service.fitting import FitInput
+from mavcal.service.fitting import raw_recording
 from mavcal.service.inputs import Inputs, check_inputs
 from mavcal.service.options import CalibrateOptions
 from mavcal.service.phase import Phase, load_phase
@@ -136,6 +137,7 @@ class _Session:
         from mavcal.rig.runner import Rig
 
         rig_config, plan = inputs.rig.config, inputs.plan
+        self.rig_config = rig_config
         verify = plans.verify_plan()
         self.emit("connect")
         with Rig(rig_config) as rig:
@@ -145,7 +147,7 @@ class _Session:
                 try:
                     before = self._record(vehicle, rig, verify, "verify_before")
                     calib = self._record(vehicle, rig, plan, "calibration")
-                    data = FitInput.from_phase(calib, self.flavour, self.backup)
+                    data = raw_recording(calib, self.flavour, self.backup)
                     fit = self._fit(calib, data)
                     projection = self._project(fit)
                     if self.opts.upload:
@@ -217,9 +219,9 @@ class _Session:
         save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
         return load_phase(self.bundle, name)
 
-    def _fit(self, phase: Phase, data: FitInput):
+    def _fit(self, phase: Phase, data: Recording):
         self.emit("fit")
-        fit = fit_phase(data, self.opts)
+        fit = fit_phase(data, self.opts, self.rig_config)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
         self.result.calibration.stream_shortfalls = self.shortfalls
         write_json(self.bundle / "calibration.json", self.result.calibration)
@@ -290,7 +292,7 @@ class _Session:
                 f"{self.backup_path} --fc {self.opts.fc}"
             )
 
-    def _verify(self, fit, projection, data: FitInput, before: Phase, after: Phase) -> None:
+    def _verify(self, fit, projection, data: Recording, before: Phase, after: Phase) -> None:
         from mavcal.service.plots import fit_plot_data, maneuver_plot_data, noise_reports
         from mavcal.service.verification import verify
 
@@ -299,11 +301,11 @@ class _Session:
         self.result.calibration.noise = {k: r.to_dict() for k, r in noise.items()}
         write_json(self.bundle / "calibration.json", self.result.calibration)
         held = {**self.backup, **projection.values} if self.opts.upload else None
-        verification, estimates = verify(fit, before, after, self.flavour, self.backup, held, noise)
+        verification, checks = verify(fit, before, after, self.flavour, self.backup, held, noise, self.opts.gravity)
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
         plots = fit_plot_data(data, fit, noise)
-        plots |= maneuver_plot_data(before, after, estimates["ekf_before"], estimates["ekf_after"])
+        plots |= maneuver_plot_data(checks["ekf_before"], checks["ekf_after"])
         np.savez_compressed(self.bundle / "plot_data.npz", **plots)
         worst = verification["after_worst"]
         limits = self.thresholds["verify_rms_deg"], self.thresholds["verify_max_deg"]
@@ -325,10 +327,14 @@ def _has_imu(rec) -> bool:
     return False
 
 
-def fit_phase(data: FitInput, opts: CalibrateOptions):
-    from mavcal.service.fitting import fit_recording
-
-    return fit_recording(data, gravity=opts.gravity, field_intensity=opts.field_intensity)
+def fit_phase(data: Recording, opts: CalibrateOptions, rig_config):
+    """The calibration pipeline with the policy the options and the rig config set (the rest at its
+    documented defaults)."""
+    level = None
+    if rig_config.level_pitch_deg is not None:
+        level = (np.deg2rad(rig_config.level_pitch_deg), np.deg2rad(rig_config.level_sigma_deg))
+    policy = FitPolicy(gravity=opts.gravity, field_intensity=opts.field_intensity, level_pitch=level)
+    return fit_recording(data, policy)
 
 
 def calibration_json(fit, flavour: str, phase: Phase) -> CalibrationRecord:
@@ -340,7 +346,8 @@ def calibration_json(fit, flavour: str, phase: Phase) -> CalibrationRecord:
         if sensor == "mag" and inst in phase.compass:
             d["sampling"] = phase.compass[inst].to_dict()  # the firmware's read period and latency
         sensors[f"{sensor}{inst}"] = SensorRecord.from_dict(d)
-    return CalibrationRecord(autopilot=flavour, sensors=sensors, warnings=list(fit.warnings))
+    rig = fit.rig.to_dict() if fit.rig is not None else None
+    return CalibrationRecord(autopilot=flavour, sensors=sensors, rig=rig, warnings=list(fit.warnings))
 
 
 def refit(session: Path) -> Path:
@@ -352,7 +359,10 @@ def refit(session: Path) -> Path:
     backup = files.read(session / manifest["backup"]).values
     opts = CalibrateOptions(fc=manifest["fc"], **{k: manifest["options"][k] for k in ("gravity", "field_intensity")})
     phase = load_phase(session, "calibration")
-    fit = fit_phase(FitInput.from_phase(phase, manifest["identity"]["autopilot"], backup), opts)
+    from mavcal.rig import config as rig_config
+
+    rig = rig_config.from_dict(manifest["rig_config"], source=f"{session / 'manifest.json'}: rig_config")
+    fit = fit_phase(raw_recording(phase, manifest["identity"]["autopilot"], backup), opts, rig)
     calibration = calibration_json(fit, manifest["identity"]["autopilot"], phase)
     if (session / "calibration.json").exists():
         old = CalibrationRecord.read(session / "calibration.json")

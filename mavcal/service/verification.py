@@ -1,111 +1,85 @@
 """The attitude check of the paper's section IV, before and after, against the rig's encoders.
 
 Each maneuver of the `verify` plan (level -> roll/pitch/yaw of 15, 30, -30 deg -> level, twice) is
-scored for several attitude sources: the autopilot's own ATTITUDE and mavcal's EKF on the sensors as
-the FC sent them (before; after, i.e. what the autopilot now holds) and with the full fit applied.
-Heading is aligned first on the opening level pose: the rig's yaw zero is not magnetic north.
+scored for several attitude sources by mavcal.calib.attitude: the autopilot's own ATTITUDE and mavcal's EKF
+on the sensors as the FC sent them (before; after, i.e. what the autopilot now holds) and with the full fit
+applied. Every source starts, and has its heading aligned, on the phase's first still pose.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from mavcal.rig import plans
+from mavcal.calib.attitude import AttitudeCheck, AttitudeSettings, check_attitude, score
+from mavcal.calib.ekf import FilterSettings
+from mavcal.conventions.frames import G0
+from mavcal.errors import InputError
+from mavcal.service.fitting import to_raw
 from mavcal.service.phase import Phase
 
-AXES = ("roll", "pitch", "yaw")
+
+def ekf_check(
+    phase: Phase, fit, flavour: str, params: dict[str, float], noise: dict | None, label: str, gravity: float = G0
+) -> AttitudeCheck:
+    """mavcal's EKF over the phase's primary IMU and compass, scored per maneuver.
+
+    With ``fit`` None the sensors are used as the FC sent them; with a fit they are first taken back to raw
+    through the exact inverse of the chain ``params`` describe, then calibrated with the full fit.
+    """
+    series = {k: phase.series.get((k, 0)) for k in ("acc", "gyro", "mag")}
+    if any(s is None for s in series.values()):
+        raise InputError(f"{phase.name}: the EKF check needs the primary accelerometer, gyroscope and compass")
+    calibration = {}
+    if fit is not None:
+        series = {k: to_raw(s, flavour, params) for k, s in series.items()}
+        calibration = {k: f.affine for k in series if (f := fit.get(k, 0)) is not None}
+    settings = AttitudeSettings(filter=FilterSettings(gravity=gravity))
+    return check_attitude(
+        series["acc"],
+        series["gyro"],
+        series["mag"],
+        phase.rig,
+        calibration,
+        noise=noise,
+        settings=settings,
+        label=label,
+    )
 
 
-def maneuvers(phase: Phase) -> list[tuple[str, int, np.ndarray]]:
-    """(name, moved axis, rig sample indices) per maneuver: a pose segment and the return to level."""
-    plan = plans.verify_plan()
-    seg = np.asarray(phase.rig.segment)
-    out = []
-    count: dict[str, int] = {}
-    for i, s in enumerate(plan.segments):
-        angles = np.rad2deg(np.asarray(s.euler))
-        if i == 0 or not np.any(np.abs(angles) > 1e-6):
-            continue
-        axis = int(np.argmax(np.abs(angles)))
-        base = f"{AXES[axis]} {angles[axis]:+.0f} deg"
-        count[base] = count.get(base, 0) + 1
-        idx = np.flatnonzero((seg == i) | (seg == i + 1))
-        if idx.size:
-            out.append((f"{base} #{count[base]}", axis, idx))
-    return out
+def autopilot_check(phase: Phase, label: str) -> AttitudeCheck | None:
+    """The autopilot's own ATTITUDE scored the same way (None when none arrived)."""
+    t_fc, _, euler = phase.attitude
+    if len(t_fc) < 2:
+        return None
+    return score(np.asarray(t_fc, float), np.asarray(euler, float), phase.rig, label=label)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def aligned(t_est: np.ndarray, euler_est: np.ndarray, phase: Phase) -> np.ndarray:
-    """The estimate at the rig's samples, its heading shifted to the rig's yaw on the opening level pose."""
-    rig = phase.rig
-    est = np.column_stack([np.interp(rig.t_host, t_est, np.unwrap(euler_est[:, k])) for k in range(3)])
-    level = np.asarray(rig.segment) == 0
-    if np.any(level):
-        est[:, 2] -= np.median(_wrap(est[level, 2] - rig.joints[level, 2]))
-    return est
-
-
-def errors(t_est: np.ndarray, euler_est: np.ndarray, phase: Phase) -> dict:
-    """Per maneuver error statistics of an attitude estimate (times on the rig log's clock)."""
-    rig = phase.rig
-    err = _wrap(aligned(t_est, euler_est, phase) - np.asarray(rig.joints, float))
-    inside = (rig.t_host >= t_est[0]) & (rig.t_host <= t_est[-1])
-    result = []
-    for name, axis, idx in maneuvers(phase):
-        idx = idx[inside[idx]]
-        if idx.size == 0:
-            continue
-        e = np.rad2deg(err[idx])
-        others = [k for k in range(3) if k != axis]
-        result.append(
-            {
-                "name": name,
-                "rms_deg": float(np.sqrt(np.mean(e**2))),
-                "max_deg": float(np.max(np.abs(e))),
-                "rms_axis_deg": np.sqrt(np.mean(e**2, axis=0)).tolist(),
-                "max_axis_deg": np.max(np.abs(e), axis=0).tolist(),
-                "cross_axis_max_deg": float(np.max(np.abs(e[:, others]))),
-            }
-        )
-    return {"maneuvers": result, **_worst(result)}
-
-
-def _worst(per: list[dict]) -> dict:
-    if not per:
-        return {"rms_deg": float("nan"), "max_deg": float("nan")}
-    return {"rms_deg": max(m["rms_deg"] for m in per), "max_deg": max(m["max_deg"] for m in per)}
-
-
-def autopilot_errors(phase: Phase) -> dict:
-    _, t_host, euler = phase.attitude
-    if len(t_host) < 2:
-        return {"maneuvers": [], "rms_deg": float("nan"), "max_deg": float("nan"), "note": "no ATTITUDE received"}
-    return errors(np.asarray(t_host), np.asarray(euler), phase)
-
-
-def verify(fit, before: Phase, after: Phase, flavour: str, backup: dict, held: dict | None, noise: dict):
+def verify(
+    fit, before: Phase, after: Phase, flavour: str, backup: dict, held: dict | None, noise: dict, gravity: float = G0
+):
     """verification.json (per source and maneuver the error statistics; ``after_worst``, the worse of the
     autopilot's ATTITUDE after the upload and mavcal's EKF with the full fit, decides pass/fail)
-    and the EKF estimates behind it (for the report's plots). ``backup`` are the parameters during the
+    and the checks behind it (for the report's plots). ``backup`` are the parameters during the
     before phase, ``held`` those during the after phase (None when nothing was uploaded: then the vehicle
     is unchanged and only the EKF with the full fit is judged)."""
     uploaded = held is not None
     held = held if uploaded else backup
-    from mavcal.service.attitude_check import ekf_attitude
-
-    estimates = {
-        "ekf_before": ekf_attitude(before, None, flavour, backup, noise),
-        "ekf_after": ekf_attitude(after, None, flavour, held, noise),
-        "ekf_full_fit": ekf_attitude(after, fit, flavour, held, noise),
+    if fit.rig is not None:  # the rig calibrated itself: its encoders' attitude through its own errors
+        before, after = (_true_attitude(p, fit.rig) for p in (before, after))
+    checks = {
+        "ekf_before": ekf_check(before, None, flavour, backup, noise, "ekf_before", gravity),
+        "ekf_after": ekf_check(after, None, flavour, held, noise, "ekf_after", gravity),
+        "ekf_full_fit": ekf_check(after, fit, flavour, held, noise, "ekf_full_fit", gravity),
     }
     sources = {
-        "autopilot_before": autopilot_errors(before),
-        "autopilot_after": autopilot_errors(after),
-        **{label: errors(*est, before if label == "ekf_before" else after) for label, est in estimates.items()},
+        label: check.to_dict() if check is not None else _none(label)
+        for label, check in {
+            "autopilot_before": autopilot_check(before, "autopilot_before"),
+            "autopilot_after": autopilot_check(after, "autopilot_after"),
+            **checks,
+        }.items()
     }
     names = [m["name"] for m in sources["ekf_after"]["maneuvers"]]
     table = []
@@ -116,14 +90,20 @@ def verify(fit, before: Phase, after: Phase, flavour: str, backup: dict, held: d
                 row[label] = s["maneuvers"][k]
         table.append(row)
     # pass/fail: the vehicle's own attitude with what it now holds, and mavcal's EKF with the full fit
-    # (the EKF on the held-only data is reported, not judged: without innovation gating it can diverge
-    # on the gyro scale the autopilot cannot hold)
     judged = [sources["ekf_full_fit"]] + ([sources["autopilot_after"]] if uploaded else [])
-    worst = {k: float(np.nanmax([s[k] for s in judged])) for k in ("rms_deg", "max_deg")}
+    worst = {k: float(np.nanmax([np.nan if s[k] is None else s[k] for s in judged])) for k in ("rms_deg", "max_deg")}
     verification = {
         "passed": None,  #: set by the session against its acceptance thresholds
         "maneuvers": table,
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
         "after_worst": {"rms_deg": worst["rms_deg"], "max_deg": worst["max_deg"]},
     }
-    return verification, estimates
+    return verification, checks
+
+
+def _true_attitude(phase: Phase, geometry) -> Phase:
+    return replace(phase, rig=replace(phase.rig, joints=geometry.attitude(phase.rig.joints)))
+
+
+def _none(label: str) -> dict:
+    return {"label": label, "maneuvers": [], "rms_deg": None, "max_deg": None, "note": "no ATTITUDE received"}

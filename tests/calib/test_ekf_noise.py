@@ -1,4 +1,4 @@
-"""The EKF attitude check on the nine verify maneuvers, and the Allan-deviation noise step."""
+"""The attitude check on the nine verify maneuvers (calib.attitude, calib.ekf), and the Allan-deviation noise step."""
 
 from __future__ import annotations
 
@@ -7,13 +7,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from mavcal.calib import synthetic as sy
-from mavcal.calib.ekf import check_attitude, rotate_to_body, verify_attitude
+from mavcal.calib.attitude import check_attitude, score
+from mavcal.calib.ekf import _heading, rotate_to_body
 from mavcal.calib.noise import allan_noise
 from mavcal.calib.uncertainty import numeric_jacobian
 from mavcal.conventions.frames import r_be, rotation_be
+from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
+from mavcal.samples import RigLog
 
 SIGMA = {"acc": 0.0216, "gyro": 4.9e-4, "mag": 2e-3}
 RATE = 100.0
@@ -47,56 +51,89 @@ def test_rotate_to_body_matches_r_be_and_its_jacobian():
         np.testing.assert_allclose(jac, numeric_jacobian(lambda qq, v=v: rotate_to_body(qq, v)[0], q), atol=1e-7)
 
 
+def test_heading_innovation_jacobian_matches_a_turn_of_the_estimate():
+    rng = np.random.default_rng(2)
+    field = np.array([0.2, 0.05, 0.4])
+    for _ in range(5):
+        euler = rng.uniform(-1, 1, 3)
+        x, y, z, w = rotation_be(euler).inv().as_quat()
+        q = np.array([w, x, y, z])
+        mag_b = r_be(euler) @ field + rng.normal(size=3) * 0.05
+        innovation, h = _heading(q, mag_b, field)
+        d = 1e-6
+        x2, y2, z2, w2 = (Rotation.from_rotvec([0, 0, d]) * rotation_be(euler).inv()).as_quat()
+        q2 = np.array([w2, x2, y2, z2])
+        moved, _ = _heading(q2, mag_b, field)
+        # turning the estimate by d about down lowers the innovation (field azimuth - predicted) by d
+        assert innovation - moved == pytest.approx(d, rel=1e-4)
+        assert (h @ (q2 - q))[0] == pytest.approx(d, rel=1e-4)
+
+
 def test_true_calibration_holds_attitude_through_the_nine_maneuvers(run):
     truths, (acc, gyro, mag, rig) = run
     started = time.process_time()
-    check = verify_attitude(
-        acc,
-        gyro,
-        mag,
-        rig,
-        lambda t: t,
-        {k: v.inverse() for k, v in truths.items()},
-        noise=noise_reports(truths, acc, gyro, mag),
+    check = check_attitude(
+        acc, gyro, mag, rig, {k: v.inverse() for k, v in truths.items()}, noise=noise_reports(truths, acc, gyro, mag)
     )
     assert time.process_time() - started < 10  # 85 s of data at 100 Hz, decimated to 50 Hz
     assert len(check.maneuvers) == 18
     assert [m.axis for m in check.maneuvers[:9]] == ["roll"] * 3 + ["pitch"] * 3 + ["yaw"] * 3
-    assert [round(m.amplitude_deg) for m in check.maneuvers[:3]] == [15, 30, -30]
-    assert check.worst_max_deg < 0.5
-    assert check.worst_rms_deg < 0.2
+    assert [m.name for m in check.maneuvers[:3]] == ["roll +15 deg #1", "roll +30 deg #1", "roll -30 deg #1"]
+    assert check.maneuvers[9].name == "roll +15 deg #2"
+    assert check.max_deg < 0.5 and check.rms_deg < 0.2
     d = check.to_dict()
-    assert len(d["maneuvers"]) == 18 and len(d["max_deg"]) == 3
+    assert len(d["maneuvers"]) == 18 and len(d["maneuvers"][0]["rms_axis_deg"]) == 3
 
 
-def test_uncalibrated_sensors_show_large_cross_axis_errors(run):
+def test_uncalibrated_sensors_err_by_degrees_and_never_diverge(run):
     truths, (acc, gyro, mag, rig) = run
-    # "uncalibrated" here: the FC's own gyro bias removed (it does that at boot), nothing else
-    bias_only = {"gyro": type(truths["gyro"])(np.eye(3), -truths["gyro"].c)}
-    check = verify_attitude(acc, gyro, mag, rig, lambda t: t, bias_only)
-    assert check.worst_max_deg > 2.0
-    assert max(m.cross_axis_deg for m in check.maneuvers) > 1.0
+    # "uncalibrated" here: the FC's own gyro bias removed (it does that at boot), nothing else; the paper's
+    # uncalibrated board showed 7-9 deg of cross-axis error
+    bias_only = {"gyro": Affine3(np.eye(3), -truths["gyro"].c)}
+    check = check_attitude(acc, gyro, mag, rig, bias_only, noise=noise_reports(truths, acc, gyro, mag))
+    assert 2.0 < check.max_deg < 20.0
+    assert check.rms_deg < 8.0
+    assert max(m.cross_axis_max_deg for m in check.maneuvers) > 1.0
+    assert check.gated["acc"] > 0  # the uncalibrated accelerometer hits the innovation gate ...
+    last = check.maneuvers[-1]
+    assert last.max_deg < 20.0  # ... and the filter still follows the rig at the end
 
 
-def test_check_attitude_scores_errors_per_maneuver():
-    n = 200
-    ref = np.zeros((n, 3))
-    ref[50:150, 1] = np.radians(30)  # a pitch maneuver in segment 0
-    segment = np.where(np.arange(n) < 100, 0, 1)
-    segment[:20] = -1
+def test_the_check_starts_on_the_first_still_pose_whatever_comes_before(run):
+    truths, (acc, gyro, mag, rig) = run
+    cal = {k: v.inverse() for k, v in truths.items()}
+    # the rig is seen moving for the first second: the start waits for the still lead-in's second half
+    moving = rig.moving.copy()
+    moving[rig.t_host < 1.0] = True
+    shaken = replace(rig, moving=moving)
+    check = check_attitude(acc, gyro, mag, shaken, cal, noise=noise_reports(truths, acc, gyro, mag))
+    assert check.t[0] >= 1.0 and len(check.maneuvers) == 18 and check.max_deg < 0.5
+    never_still = replace(rig, moving=np.ones(len(rig), bool))
+    with pytest.raises(InputError, match="never holds still"):
+        check_attitude(acc, gyro, mag, never_still, cal)
+
+
+def test_score_per_maneuver_and_heading_alignment():
+    t = np.arange(0, 20, 0.02)
+    ref = np.zeros((len(t), 3))
+    ref[(t > 5) & (t < 10), 1] = np.radians(30)  # a pitch maneuver after a still lead-in
+    rig = RigLog(t, ref, np.zeros_like(ref), np.zeros(len(t), bool), np.zeros(len(t), int), t)
     est = ref.copy()
     est[:, 0] += np.radians(0.3)  # constant roll error: cross-axis for the pitch maneuver
-    check = check_attitude(est, ref, segment)
-    assert [m.axis for m in check.maneuvers] == ["pitch", "pitch"]
-    assert check.maneuvers[0].cross_axis_deg == pytest.approx(0.3)
-    np.testing.assert_allclose(check.rms_deg, [0.3, 0, 0], atol=1e-12)
+    est[:, 2] += 1.0  # a magnetic heading: aligned on the start pose, no error
+    check = score(t, est, replace(rig, moving=(t > 3) & (t < 4)))
+    assert [m.name for m in check.maneuvers] == ["pitch +30 deg #1"]
+    m = check.maneuvers[0]
+    assert m.cross_axis_max_deg == pytest.approx(0.3)
+    np.testing.assert_allclose(m.rms_axis_deg, [0.3, 0, 0], atol=1e-9)
+    assert check.rms_deg == pytest.approx(0.3 / np.sqrt(3))
 
 
-def test_verify_needs_overlapping_sensors(run):
+def test_check_needs_overlapping_sensors(run):
     truths, (acc, gyro, mag, rig) = run
     late = replace(mag, t_fc=mag.t_fc + 1000.0, t_host=mag.t_host + 1000.0)
     with pytest.raises(InputError, match="overlap"):
-        verify_attitude(acc, gyro, late, rig, lambda t: t, {})
+        check_attitude(acc, gyro, late, rig, {})
 
 
 def test_allan_deviation_recovers_white_noise_density():

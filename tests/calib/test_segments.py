@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavcal.calib import fit_all, prepare
 from mavcal.calib import synthetic as sy
+from mavcal.calib.pipeline import FitPolicy, Recording, fit_recording
 from mavcal.calib.segments import find_motions, find_statics, truncated_gaussian_mean, truncation_corrected
 from mavcal.conventions.frames import specific_force
 from mavcal.conventions.sensor_model import calibration_error
-from mavcal.errors import InputError
+from mavcal.errors import FitQualityError, InputError
 from mavcal.samples import Series
 
 POSES = sy.pose_set("faces_edges")
@@ -44,13 +44,9 @@ def recording(rng=None, sigma=None, encoder=None):
     return truths, acc, gyro, mag, rig
 
 
-def identity(t):
-    return t
-
-
 def test_statics_are_the_holds_with_exact_means_and_attitudes():
     truths, acc, _, _, rig = recording()
-    poses = find_statics(rig, acc, identity)
+    poses = find_statics(rig, acc)
     assert len(poses) == 6 + len(POSES)
     holds = [p for p in poses if p.index >= 13]  # after the six turns
     np.testing.assert_allclose([p.euler for p in holds], POSES[1:], atol=1e-12)
@@ -65,25 +61,28 @@ def test_the_imu_overrules_a_rig_that_says_still():
     hold = np.flatnonzero(rig.segment == 14)
     bump = hold[len(hold) // 2 : len(hold) // 2 + 5]
     xyz[bump] += np.array([2.0, -1.5, 1.0])  # a knock the servos did not see
-    poses = find_statics(rig, replace(acc, xyz=xyz), identity)
+    poses = find_statics(rig, replace(acc, xyz=xyz))
     pose = next(p for p in poses if p.index == 14)
     assert not (pose.t_fc[0] <= acc.t_fc[bump[0]] <= pose.t_fc[1])
     assert np.abs(pose.mean - truths["acc"].apply(specific_force(pose.euler))).max() < 0.02
 
 
-def test_clock_mapping_keys_everything_on_fc_time():
+def test_everything_is_keyed_on_the_rig_logs_fc_time_not_its_host_time():
     truths, acc, _, _, rig = recording()
     skewed = replace(acc, t_fc=acc.t_fc * (1 + 50e-6) + 3.0)
-    poses = find_statics(rig, skewed, lambda t_fc: (t_fc - 3.0) / (1 + 50e-6))
-    reference = find_statics(rig, acc, identity)
+    on_fc = replace(rig, t_host=rig.t_host + 100.0, t_fc=rig.t_fc * (1 + 50e-6) + 3.0)
+    poses = find_statics(on_fc, skewed)
+    reference = find_statics(rig, acc)
     assert len(poses) == len(reference)
     np.testing.assert_allclose([p.mean for p in poses], [p.mean for p in reference], atol=1e-12)
+    with pytest.raises(InputError, match="not on the FC's clock"):
+        find_statics(replace(rig, t_fc=np.full(len(rig), np.nan)), acc)
 
 
 def test_motions_integrate_the_gyro_against_the_joint_rotation():
     truths, _, gyro, _, rig = recording()
-    statics = find_statics(rig, gyro, identity)
-    motions = find_motions(rig, gyro, statics, identity)
+    statics = find_statics(rig, gyro)
+    motions = find_motions(rig, gyro, statics)
     assert len(motions) == len(statics) - 1
     turns = motions[:6]
     for m, joint in zip(turns, [0, 0, 1, 1, 2, 2], strict=True):
@@ -109,9 +108,13 @@ def test_truncated_int16_stream_fits_as_well_as_floats():
     truths, acc, _, _, rig = recording(np.random.default_rng(1), {"acc": 0.02})
     q = 9.80665e-3
     int16 = replace(acc, xyz=np.trunc(acc.xyz / q) * q, quantum=q)
-    k_float, b_float = calibration_error(fit_all(prepare(rig, [acc], identity)).get("acc").affine, truths["acc"])
-    k_int, b_int = calibration_error(fit_all(prepare(rig, [int16], identity)).get("acc").affine, truths["acc"])
-    naive = fit_all(prepare(rig, [replace(int16, quantum=0.0)], identity)).get("acc")
+
+    def acc_fit(series):
+        return fit_recording(Recording({("acc", 0): series}, rig)).get("acc")
+
+    k_float, b_float = calibration_error(acc_fit(acc).affine, truths["acc"])
+    k_int, b_int = calibration_error(acc_fit(int16).affine, truths["acc"])
+    naive = acc_fit(replace(int16, quantum=0.0))
     k_naive, _ = calibration_error(naive.affine, truths["acc"])
     # truncation toward zero shrinks every reading by q/2: a scale error of about q/2/g if uncorrected
     assert k_naive > 0.4 * q / 2 / 9.81 * 1.5
@@ -120,7 +123,9 @@ def test_truncated_int16_stream_fits_as_well_as_floats():
 
 def test_end_to_end_noise_free_recovers_every_sensor():
     truths, acc, gyro, mag, rig = recording()
-    result = fit_all(prepare(rig, [acc, gyro, mag], identity), mag_intensity=0.5)
+    series = {("acc", 0): acc, ("gyro", 0): gyro, ("mag", 0): mag}
+    # noise-free data: the covariances sit at their numerical floor, so the chi-square has no meaning
+    result = fit_recording(Recording(series, rig), FitPolicy(field_intensity=0.5, max_chi2_red=np.inf))
     for sensor, tol in (("acc", 1e-9), ("gyro", 2e-5), ("mag", 1e-9)):  # gyro: trapezoid at 100 Hz
         fit = result.get(sensor)
         assert fit is not None, result.warnings
@@ -132,21 +137,55 @@ def test_bad_series_is_an_input_error():
     _, acc, _, _, rig = recording()
     backwards = replace(acc, t_fc=acc.t_fc[::-1].copy())
     with pytest.raises(InputError, match="backwards"):
-        find_statics(rig, backwards, identity)
+        find_statics(rig, backwards)
     with pytest.raises(InputError, match="fewer than 2"):
-        find_statics(rig, Series("acc", 0, "RAW_IMU", np.zeros(1), np.zeros(1), np.zeros((1, 3))), identity)
+        find_statics(rig, Series("acc", 0, "RAW_IMU", np.zeros(1), np.zeros(1), np.zeros((1, 3))))
 
 
-def test_fit_all_falls_back_and_says_why():
+def test_pipeline_falls_back_as_its_policy_says_and_says_why():
     rng_truth = np.random.default_rng(3)
     truths = {s: sy.draw_truth(rng_truth, s) for s in ("acc", "gyro")}
     faces = sy.pose_set("faces")
     steps = [("hold", 1.5)] + [s for p in faces[1:] for s in (("move", p, 1.0), ("hold", 1.5))]
     t, e, r, seg = sy.trajectory(faces[0], steps)
     acc, gyro, _, rig = sy.imu_recording({**truths, "mag": truths["acc"]}, t, e, r, seg, {}, None)
-    result = fit_all(prepare(rig, [acc, gyro], identity))
+    recording = Recording({("acc", 0): acc, ("gyro", 0): gyro}, rig)
+    with pytest.raises(FitQualityError, match="only 6 still poses"):
+        fit_recording(recording)
+    with pytest.raises(FitQualityError, match="gyro 0.*three independent axes"):
+        fit_recording(recording, FitPolicy(min_static_poses=6, max_chi2_red=np.inf))
+    lenient = FitPolicy(min_static_poses=6, gyro_without_rotations="bias", max_chi2_red=np.inf)
+    result = fit_recording(recording, lenient)
     fit = result.get("acc")
     assert fit.method == "regression" and any("S12" in w for w in fit.warnings)
     assert max(calibration_error(fit.affine, truths["acc"])) < 1e-9
-    assert result.get("gyro").method == "bias" and any("bias only" in w for w in result.warnings)
+    assert result.get("gyro").method == "bias" and any("gyro0: bias only" in w for w in result.warnings)
     assert result.to_dict()["fits"][0]["sensor"] == "acc"
+    strict = fit_recording(recording, replace(lenient, accel_fallback_to_regression=False)).get("acc")
+    assert strict.method == "hybrid"
+
+
+def test_int16_gyro_below_its_step_fits_with_honest_sigmas():
+    """SCALED_IMU2's gyro: 1 mrad/s steps over 0.5 mrad/s of noise; the still means cannot average the steps."""
+    truths, _, gyro, _, rig = recording(np.random.default_rng(4), {"gyro": 4.9e-4})
+    q = 1e-3
+    int16 = replace(gyro, xyz=np.trunc(gyro.xyz / q) * q, quantum=q, source="SCALED_IMU2")
+    as_raw = replace(int16, xyz=truncation_corrected(int16.xyz, q), quantum=0.0, resolution=q)  # what to_raw hands on
+    fit = fit_recording(Recording({("gyro", 1): as_raw}, rig), FitPolicy(mounting_sigma=0.0)).get("gyro", 1)
+    assert fit is not None and fit.chi2_red < 3
+    expected = truths["gyro"].inverse()
+    z = np.concatenate([((fit.K - expected.A) / fit.sigma_K).ravel(), (fit.b - expected.c) / fit.sigma_b])
+    assert np.max(np.abs(z)) < 4 and np.median(np.abs(z)) < 1.5
+
+
+def test_a_secondary_fit_the_chi_square_rejects_is_left_alone_with_a_warning():
+    truths, acc, _, _, rig = recording(np.random.default_rng(5), {"acc": 0.02})
+    # an error the model has no term for: the reading jumps by ~50 mg from pose to pose (a loose board)
+    jumps = np.random.default_rng(6).normal(size=(rig.segment.max() + 1, 3)) * 0.5
+    knocked = replace(acc, instance=1, xyz=acc.xyz + jumps[rig.segment])
+    recording_ = Recording({("acc", 0): acc, ("acc", 1): knocked}, rig)
+    result = fit_recording(recording_, FitPolicy(max_chi2_red=20.0))
+    assert result.get("acc", 0) is not None and result.get("acc", 1) is None
+    assert any("acc1" in w and "not fitted" in w and "chi-square" in w for w in result.warnings)
+    with pytest.raises(FitQualityError, match="acc 0.*chi-square"):
+        fit_recording(Recording({("acc", 0): replace(knocked, instance=0)}, rig), FitPolicy(max_chi2_red=20.0))

@@ -17,7 +17,14 @@ D = np.deg2rad
 def test_config_round_trip(tmp_path):
     joints = dict(rc.RigConfig().joints)
     joints["pitch"] = rc.JointConfig(id=7, zero=1000, sign=-1, min_deg=-60.0, max_deg=45.0)
-    cfg = rc.RigConfig(port="/dev/ttyX", baud=1_000_000, settle_tolerance_steps=2, joints=joints)
+    cfg = rc.RigConfig(
+        port="/dev/ttyX",
+        baud=1_000_000,
+        settle_tolerance_steps=2,
+        joints=joints,
+        level_pitch_deg=0.12,
+        level_sigma_deg=0.02,
+    )
     rc.save(cfg, tmp_path / "rig.toml")
     back = rc.load(tmp_path / "rig.toml")
     assert back == cfg
@@ -41,6 +48,8 @@ def test_config_defaults_from_empty_file(tmp_path):
         ("[motion]\npoll_rate = 50\n", "unknown key motion.poll_rate"),
         ("[motion]\nsettle_tolerance_steps = 'x'\n", "settle_tolerance_steps = 'x' must be int"),
         ("[bus\nport = 1\n", r"not valid TOML.*line 1"),
+        ("[level]\npitch_deg = 20\n", r"level.pitch_deg = 20.0 is outside"),
+        ("[level]\nroll_deg = 0.1\n", "unknown key level.roll_deg"),
     ],
 )
 def test_config_errors_name_the_key(tmp_path, text, match):

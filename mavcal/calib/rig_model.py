@@ -1,0 +1,148 @@
+"""The rig's own errors, estimated from the accelerometer's still poses: what the data can see of them.
+
+A three-servo gimbal built with small errors has the attitude
+``R_EB = T · Rz(yaw) · Rx(e1) · Ry(pitch + z_p) · Rz(e2) · Rx(roll) · D`` (the ideal 3-2-1 chain with
+small rotations between the joints). Of those, only five reach the data: the base tilt ``T`` about north
+and east (the yaw axis off the vertical), the pitch joint's zero ``z_p``, and the two ring axis errors: ``e1``
+(the pitch axis not square to the yaw axis) and ``e2`` (the roll axis not square to the pitch axis). The
+rest cannot be told from something else: the roll zero and any body-side rotation ``D`` are the sensor's
+mounting (every fit has its own rotation), the yaw zero and a base turn about the vertical are the heading
+reference (the compass fit finds the field's direction in the rig's frame). Those stay a documented
+mounting uncertainty (FitPolicy.mounting_sigma).
+
+The accelerometer's shape and offset come from the gravity magnitude alone (the hybrid fit), so the
+readings' directions against the rig's gravity direction see only the sensor's rotation and the rig:
+:func:`estimate_geometry` fits both (8 parameters) by weighted least squares on the pose means.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from scipy.linalg import polar
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from mavcal.calib.results import SensorFit, jsonable
+from mavcal.calib.segments import Motion, StaticPose
+from mavcal.calib.uncertainty import information_inverse, mad_outliers, numeric_jacobian
+from mavcal.conventions.frames import euler_from_r_be
+from mavcal.errors import FitQualityError
+
+NAMES = ("base_tilt_north", "base_tilt_east", "pitch_zero", "pitch_axis", "roll_axis")
+#: Angle error of one encoder reading (4096 steps, uniform quantisation), rad.
+ENCODER_SIGMA = 2 * np.pi / 4096 / np.sqrt(12)
+
+
+@dataclass(frozen=True)
+class RigGeometry:
+    """The five observable rig errors (rad, NAMES order) and their covariance."""
+
+    params: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((5, 5)))
+    chi2_red: float = float("nan")
+    n_poses: int = 0
+    rejected: tuple[int, ...] = ()  #: poses (indices into those given) dropped as outliers
+
+    def r_eb(self, joints: np.ndarray) -> Rotation:
+        """The plate's attitude (body to NED) for joint angles (..., 3) = (roll, pitch, yaw)."""
+        tn, te, zp, e1, e2 = self.params
+        j = np.asarray(joints, float)
+        base = Rotation.from_rotvec([tn, te, 0.0])
+        yaw = Rotation.from_rotvec(j[..., 2:3] * np.array([0.0, 0.0, 1.0]))
+        pitch = Rotation.from_rotvec((j[..., 1:2] + zp) * np.array([0.0, 1.0, 0.0]))
+        roll = Rotation.from_rotvec(j[..., 0:1] * np.array([1.0, 0.0, 0.0]))
+        return base * yaw * Rotation.from_rotvec([e1, 0.0, 0.0]) * pitch * Rotation.from_rotvec([0.0, 0.0, e2]) * roll
+
+    def attitude(self, joints: np.ndarray) -> np.ndarray:
+        """The plate's true Euler angles (roll, pitch, yaw) for joint angles, yaw kept unwrapped as given."""
+        euler = euler_from_r_be(self.r_eb(joints).inv())
+        j = np.asarray(joints, float)
+        return euler + 2 * np.pi * np.round((j - euler) / (2 * np.pi))
+
+    def body_axis(self, joint: int, joints: np.ndarray) -> np.ndarray:
+        """The unit axis of ``joint`` (0 roll, 1 pitch, 2 yaw) in the body frame at ``joints``."""
+        _, _, zp, e1, e2 = self.params
+        r, p = joints[0], joints[1]
+        after = Rotation.from_rotvec([r, 0.0, 0.0])
+        if joint >= 1:
+            after = Rotation.from_rotvec([0.0, 0.0, e2]) * after
+        if joint == 2:
+            after = Rotation.from_rotvec([e1, 0.0, 0.0]) * Rotation.from_rotvec([0.0, p + zp, 0.0]) * after
+        return after.inv().apply(np.eye(3)[joint])
+
+    def pose(self, pose: StaticPose) -> StaticPose:
+        return replace(pose, euler=self.attitude(pose.euler))
+
+    def motion(self, motion: Motion) -> Motion:
+        """A single-joint motion with its body rotation through this rig's axes."""
+        joint = int(np.argmax(np.abs(motion.joint_delta)))
+        rotation = motion.joint_delta[joint] * self.body_axis(joint, motion.euler_start)
+        start, end = self.attitude(motion.euler_start), self.attitude(motion.euler_end)
+        return replace(motion, rotation=rotation, euler_start=start, euler_end=end)
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable(
+            {
+                "model": "R_EB = T Rz(yaw) Rx(pitch_axis) Ry(pitch + pitch_zero) Rz(roll_axis) Rx(roll) D",
+                "estimated_deg": dict(zip(NAMES, np.rad2deg(self.params), strict=True)),
+                "sigma_deg": dict(zip(NAMES, np.rad2deg(self.sigma), strict=True)),
+                "chi2_red": self.chi2_red,
+                "n_poses": self.n_poses,
+                "rejected_poses": list(self.rejected),
+                "unobservable": "roll and yaw zeros: the sensors' mounting and the heading reference",
+            }
+        )
+
+
+def estimate_geometry(
+    poses: list[StaticPose], accel: SensorFit, *, level_pitch: tuple[float, float] | None = None
+) -> RigGeometry:
+    """The rig's errors from the accelerometer's still poses and its fit (whose shape and offset are kept).
+
+    ``level_pitch`` (value, 1-sigma) rad: the plate's pitch a level read at the joints' zero, one more
+    measurement of the pitch zero (with the base's tilt).
+    """
+    if len(poses) < 6:
+        raise FitQualityError(f"rig self-calibration needs at least 6 still poses, got {len(poses)}")
+    rot, _ = polar(accel.K, side="right")
+    shaped = np.array([p.mean for p in poses]) @ (rot.T @ accel.K).T + rot.T @ accel.b  # S y + c
+    norm = np.linalg.norm(shaped, axis=1)
+    direction = shaped / norm[:, None]
+    cov_cal = np.einsum("ij,njk,lk->nil", accel.K, np.array([p.cov for p in poses]), accel.K)
+    sigma = np.sqrt(np.trace(cov_cal, axis1=1, axis2=2) / 3 / norm**2 + 2 * ENCODER_SIGMA**2)
+    joints = np.array([p.euler for p in poses])
+    levels = [level_pitch] if level_pitch is not None else []
+    down = np.array([0.0, 0.0, -1.0])
+    x = np.concatenate([Rotation.from_matrix(rot).as_rotvec(), np.zeros(5)])
+    used = np.arange(len(poses))
+
+    def residuals(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        predicted = RigGeometry(x[3:]).r_eb(joints[idx]).inv().apply(down)
+        measured = Rotation.from_rotvec(x[:3]).apply(direction[idx])
+        rows = ((measured - predicted) / sigma[idx, None]).ravel()
+        pitch = RigGeometry(x[3:]).attitude(np.zeros(3))[1]
+        return np.concatenate([rows, [(pitch - v) / s for v, s in levels]])
+
+    for _ in range(3):  # a pose the rig log and the IMU disagree on (a stalled host) is dropped, not fitted
+        sol = least_squares(residuals, x, args=(used,), method="lm", xtol=1e-14, ftol=1e-14)
+        x = sol.x
+        scores = np.sqrt(np.mean(sol.fun[: 3 * len(used)].reshape(-1, 3) ** 2, axis=1))
+        out = mad_outliers(scores)
+        if out.size == 0 or len(used) - out.size < 6:
+            break
+        used = np.delete(used, out)
+    jac = numeric_jacobian(lambda t: residuals(t, used), x)
+    dof = 2 * len(used) + len(levels) - 8  # each direction residual has two free components
+    chi2 = float(np.sum(sol.fun**2) / dof) if dof > 0 else float("nan")
+    cov = information_inverse(jac)[3:, 3:] * max(1.0, chi2 if np.isfinite(chi2) else 1.0)
+    if not np.all(np.isfinite(np.diag(cov))):
+        raise FitQualityError("rig self-calibration: the poses leave the rig's errors unobservable")
+    rejected = tuple(sorted(set(range(len(poses))) - set(used.tolist())))
+    return RigGeometry(x[3:], cov, chi2, len(used), rejected)

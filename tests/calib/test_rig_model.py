@@ -1,0 +1,85 @@
+"""Rig self-calibration (calib.rig_model): the five observable rig errors from the accelerometer's poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavcal.calib import synthetic as sy
+from mavcal.calib.accel import fit_accel_hybrid
+from mavcal.calib.rig_model import RigGeometry, estimate_geometry
+from mavcal.calib.segments import StaticPose
+from mavcal.conventions.frames import G0
+from mavcal.errors import FitQualityError
+
+TRUE = np.deg2rad([0.2, -0.15, 0.4, 0.3, -0.25])  # base tilt N/E, pitch zero, pitch and roll axis errors
+
+
+def fast_plan_joints() -> np.ndarray:
+    corner = np.rad2deg(np.arctan(1 / np.sqrt(2)))
+    faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
+    corners = [(r, s * corner) for r in (45, 135, -135, -45) for s in (1, -1)]
+    yaws = (0, 90, 180, -90)
+    return np.deg2rad([(r, p, yaws[i % 4]) for i, (r, p) in enumerate(faces + corners)])
+
+
+def poses(joints, geometry, truth, sigma=0.0, rng=None):
+    out = []
+    for i, j in enumerate(joints):
+        f = geometry.r_eb(j).inv().apply([0.0, 0.0, -G0])
+        y = truth.apply(f)
+        if sigma:
+            y = y + rng.normal(size=3) * sigma
+        cov = np.eye(3) * max(sigma, 1e-9) ** 2
+        out.append(StaticPose("acc", 0, i, j, y, cov, np.full(3, sigma * 10), 100, (i, i + 1)))
+    return out
+
+
+def test_body_axes_are_the_derivatives_of_the_attitude():
+    geometry = RigGeometry(TRUE)
+    joints = np.deg2rad([30.0, -20.0, 110.0])
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = 1e-7
+        turn = (geometry.r_eb(joints).inv() * geometry.r_eb(joints + step)).as_rotvec() / 1e-7
+        np.testing.assert_allclose(turn, geometry.body_axis(k, joints), atol=1e-6)
+    ideal = RigGeometry()
+    np.testing.assert_allclose(ideal.attitude(joints), joints, atol=1e-12)  # the ideal rig: joints are Euler
+
+
+def test_noise_free_poses_give_the_rig_errors_exactly():
+    truth = sy.draw_truth(np.random.default_rng(0), "acc")
+    joints = fast_plan_joints()
+    data = poses(joints, RigGeometry(TRUE), truth)
+    nominal = fit_accel_hybrid(data)  # the shape comes from the magnitudes: the rig errors touch only R
+    geometry = estimate_geometry(data, nominal)
+    np.testing.assert_allclose(geometry.params, TRUE, atol=1e-9)
+
+
+def test_noisy_poses_recover_the_pitch_zero_within_its_sigma():
+    rng = np.random.default_rng(1)
+    truth = sy.draw_truth(rng, "acc")
+    joints = np.vstack([fast_plan_joints()] * 2)
+    z = []
+    for trial in range(8):
+        data = poses(joints, RigGeometry(TRUE), truth, sigma=0.003, rng=np.random.default_rng(trial))
+        geometry = estimate_geometry(data, fit_accel_hybrid(data))
+        z.append((geometry.params - TRUE) / geometry.sigma)
+        assert abs(geometry.params[2] - TRUE[2]) < np.deg2rad(0.05)
+    z = np.abs(np.array(z))
+    assert z.max() < 4 and 0.3 < np.median(z) < 1.5
+
+
+def test_a_level_reference_is_a_prior_and_too_few_poses_an_error():
+    truth = sy.draw_truth(np.random.default_rng(2), "acc")
+    data = poses(fast_plan_joints(), RigGeometry(TRUE), truth)
+    fit = fit_accel_hybrid(data)
+    rng = np.random.default_rng(3)
+    noisy = poses(fast_plan_joints(), RigGeometry(TRUE), truth, sigma=0.01, rng=rng)
+    free = estimate_geometry(noisy, fit_accel_hybrid(noisy))
+    level = RigGeometry(TRUE).attitude(np.zeros(3))[1]  # what a perfect level on the plate reads at zero
+    held = estimate_geometry(noisy, fit_accel_hybrid(noisy), level_pitch=(level, np.deg2rad(0.005)))
+    assert held.sigma[2] < free.sigma[2]
+    assert abs(held.params[2] - TRUE[2]) < abs(free.params[2] - TRUE[2]) + np.deg2rad(0.005)
+    with pytest.raises(FitQualityError, match="at least 6"):
+        estimate_geometry(data[:5], fit)
