@@ -1,195 +1,262 @@
-"""Accuracy of the calibration math over many simulated truths (in-process, pose-level data).
+"""Accuracy of the shipped pipeline end to end through the virtual bench (real protocols), over truths of our own.
 
-For each truth drawn like the bench's default (MPU-6050 / HMC5883L class) and each plan (``paper``,
-``fast`` from mavcal.rig.plans), on an exact rig and on a rig with encoder errors (zero offsets of up
-to 3 steps, 0.05 deg once-per-turn nonlinearity, 4096-step quantisation):
-  1. parameter errors against the noise-only Cramér-Rao bound (|error| / bound, RMS and max over
-     the 12 parameters of K, b), per sensor and method;
-  2. attitude error of the nine verify maneuvers (twice) through the EKF for
-     (i) uncalibrated (gyro bias removed, as the FC does at boot), (ii) ArduPilot-style offset and
-     diagonal accel, gyro bias, compass ellipsoid, (iii) the paper's regressions and magnitude fit,
-     (iv) our best fit (hybrid accel, full gyro, compass with the rig).
-Usage: python bench/accuracy.py [--truths 50] [--ekf-truths 8] [--seed 0]
+Each truth starts from the bench's default MPU-6050 / HMC5883L-class draw and is pushed to the corners the
+issue asks for: scale errors at +-3 %, cross-axis at +-2 %, the board 3 deg off the plate, 4x the noise; a
+sloppy rig with joint zeros up to 0.5 deg off, 0.25 deg of backlash per joint and ring axis errors up to
+0.3 deg. Every truth runs `mavcal demo` (the session: bench, plan, fit, upload, verification) at speed-up 5;
+its bundle is then scored against the truth file (which only this script and the tests read):
+
+  per sensor   intrinsic error (ppm: the symmetric part S of K M = R S, minus I: scale and non-orthogonality,
+               the mounting rotation aside; the compass after the field intensity), bias error |K o + b|,
+               median and max |error| / sigma over the 12 parameters of K and b;
+  rig          the self-calibrated errors (calibration.json "rig") against the truth's, mapped onto the same
+               five parameters by fitting the rig model to the bench's plate kinematics;
+  attitude     worst-maneuver RMS / max of mavcal's EKF with the full fit and on the data as sent (before).
+
+Usage: python bench/accuracy.py [--truths 10] [--seed 100] [--load] [--out DIR]
+``--load`` runs two busy loops beside the bench for the whole run (this machine has 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+from scipy.linalg import polar
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
-from mavcal.calib import synthetic as sy
-from mavcal.calib.accel import fit_accel_hybrid, fit_accel_offset_scale, fit_accel_regression
-from mavcal.calib.attitude import check_attitude
-from mavcal.calib.gyro import fit_gyro, fit_gyro_bias
-from mavcal.calib.mag import fit_mag, fit_mag_ellipsoid
-from mavcal.calib.noise import allan_noise
+from mavcal.calib.rig_model import NAMES, RigGeometry
+from mavcal.conventions.frames import G0
 from mavcal.conventions.sensor_model import Affine3
-from mavcal.rig import plans
+from mavcal.sim.plate import joint_axis
+from mavcal.sim.truth import Truth
 
-SIGMA = {"acc": 0.0216, "gyro": 4.9e-4, "mag": 2e-3}  # per sample at 100 Hz behind the 20 Hz LPF
-RATE_HZ = 100.0
-INTENSITY = float(np.linalg.norm(sy.DEFAULT_FIELD))
-
-
-def plan_data(plan: plans.Plan):
-    """(static poses (N, 3), samples per pose, gyro moves [(start, joint, rate, angle)], sweep path)."""
-    statics, samples, moves, sweep_path = [], [], [], []
-    current = np.zeros(3)
-    for seg in plan.segments:
-        if isinstance(seg, plans.StaticPose):
-            current = np.array(seg.euler)
-            statics.append(current)
-            samples.append(seg.samples)
-        elif isinstance(seg, plans.Rotation):
-            joint = plans.AXES.index(seg.axis)
-            moves.append((current.copy(), joint, np.radians(seg.rate_dps), np.radians(seg.angle_deg)))
-            current = current.copy()
-            current[joint] += np.radians(seg.angle_deg)
-        else:
-            pts = [current] + [np.array(p) for p in seg.poses]
-            for a, b in zip(pts, pts[1:], strict=False):
-                steps = max(2, int(np.abs(b - a).max() / np.radians(seg.rate_dps) * RATE_HZ))
-                sweep_path.append(a + np.outer(np.linspace(0, 1, steps, endpoint=False), b - a))
-            current = pts[-1]
-    return np.array(statics), np.array(samples), moves, (np.vstack(sweep_path) if sweep_path else None)
+SPEEDUP = 5
+STEP_DEG = 360.0 / 4096
+BIAS_UNITS = {"acc": (G0 * 1e-3, "mg"), "gyro": (np.radians(1.0), "deg/s"), "mag": (1e-3, "mG")}
 
 
-def simulate(truths, data, rng, encoder):
-    statics, samples, moves, sweep_path = data
-    n = int(np.median(samples))
-    acc = sy.static_poses(truths["acc"], statics, "acc", SIGMA["acc"], n, rng, encoder)
-    gyro_static = sy.static_poses(truths["gyro"], statics, "gyro", SIGMA["gyro"], n, rng, encoder)
-    motions = []
-    for start, joint, rate, angle in moves:
-        motions += sy.motions(truths["gyro"], [(joint, rate, angle)], start, SIGMA["gyro"], RATE_HZ, rng, encoder)
-    if sweep_path is not None:
-        y, euler = sy.sweep_readings(truths["mag"], sweep_path, sy.DEFAULT_FIELD, SIGMA["mag"], rng, encoder)
-        mag = (y, np.eye(3) * SIGMA["mag"] ** 2, euler)
-    else:
-        poses = sy.static_poses(truths["mag"], statics, "mag", SIGMA["mag"], n, rng, encoder, field=sy.DEFAULT_FIELD)
-        mag = (np.array([p.mean for p in poses]), np.array([p.cov for p in poses]), np.array([p.euler for p in poses]))
-    return acc, gyro_static, motions, mag
+def _corner(rng: np.random.Generator, mount_deg: float = 3.0) -> np.ndarray:
+    """A datasheet corner: every scale error +-3 %, every cross-axis term +-2 %, mounted mount_deg off."""
+    s = np.diag(1 + 0.03 * rng.choice([-1, 1], 3))
+    c = 0.02 * rng.choice([-1, 1], (3, 3))
+    np.fill_diagonal(c, 0.0)
+    axis = rng.normal(size=3)
+    mount = Rotation.from_rotvec(np.radians(mount_deg) * axis / np.linalg.norm(axis)).as_matrix()
+    return (s + c) @ mount
 
 
-def faces(poses):
-    """The poses closest to the six axis-aligned ones (ArduPilot's six-position cal)."""
-    from mavcal.conventions.frames import specific_force
+def make_truth(seed: int) -> Truth:
+    """The bench's default draw for ``seed``, pushed to the corners of the issue's test matrix."""
+    truth = Truth.default(seed)
+    rng = np.random.default_rng(seed + 10_000)
+    for imu in truth.imu:
+        imu.accel_M = _corner(rng).tolist()
+        imu.gyro_M = _corner(rng).tolist()
+        imu.accel_noise_density *= 4
+        imu.gyro_noise_density *= 4
+    for compass in truth.compass:
+        compass.M = (np.eye(3) + rng.uniform(-0.04, 0.04, (3, 3))) @ _corner(rng, 3.0)
+        compass.M = compass.M.tolist()
+        compass.noise *= 4
+    for name in ("roll", "pitch", "yaw"):
+        joint = truth.rig[name]
+        joint["offset_steps"] = round(float(rng.uniform(-0.5, 0.5) / STEP_DEG), 3)
+        joint["backlash_deg"] = 0.25
+        joint["axis_error_rad"] = [round(float(e), 7) for e in np.radians(rng.uniform(-0.3, 0.3, 2))]
+    return truth
 
-    f = specific_force(np.array([p.euler for p in poses])) / sy.G0
-    picks = {int(np.argmax(f @ d)) for d in np.vstack([np.eye(3), -np.eye(3)])}
-    return [poses[i] for i in sorted(picks)]
+
+def true_rig(truth: Truth) -> np.ndarray:
+    """The truth's rig on the five observable parameters: the rig model fitted to the bench's own kinematics
+    (plus the unobservable mounting and heading rotations) over joint readings all around."""
+    joints = [truth.rig[n] for n in ("roll", "pitch", "yaw")]
+    axes = [joint_axis(i, j["axis_error_rad"]) for i, j in enumerate(joints)]
+    offsets = np.radians([j["offset_steps"] * STEP_DEG * j["direction"] for j in joints])
+    grid = np.radians(
+        np.stack(np.meshgrid([-150, -60, 0, 45, 170], [-80, -30, 0, 40, 85], [-170, -90, 0, 100]), axis=-1).reshape(
+            -1, 3
+        )
+    )
+    true_angles = grid - offsets  # the client reads horn - 2048: the true joint angle is reading - offset
+    r_true = [
+        Rotation.from_rotvec(a[2] * axes[2])
+        * Rotation.from_rotvec(a[1] * axes[1])
+        * Rotation.from_rotvec(a[0] * axes[0])
+        for a in true_angles
+    ]
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        model = RigGeometry(x[:5]).r_eb(grid)
+        heading, mount = Rotation.from_rotvec([0, 0, x[5]]), Rotation.from_rotvec(x[6:9])
+        return np.concatenate(
+            [((heading * m * mount).inv() * r).as_rotvec() for m, r in zip(model, r_true, strict=True)]
+        )
+
+    return least_squares(residuals, np.zeros(9), xtol=1e-14, ftol=1e-14).x[:5]
 
 
-def fit_methods(acc, gyro_static, motions, mag):
-    y, cov, euler = mag
-    hybrid = fit_accel_hybrid(acc)
-    best_acc = fit_accel_regression(acc) if hybrid.warnings else hybrid
+def affine(truth: Truth, sensor: str, instance: int) -> Affine3 | None:
+    if sensor == "mag":
+        if instance >= len(truth.compass):
+            return None
+        c = truth.compass[instance]
+        return Affine3(np.array(c.M), np.array(c.o))
+    if instance >= len(truth.imu):
+        return None
+    imu = truth.imu[instance]
+    key = "accel" if sensor == "acc" else "gyro"
+    return Affine3(np.array(getattr(imu, f"{key}_M")), np.array(getattr(imu, f"{key}_o")))
+
+
+def score_sensor(fit: dict, true: Affine3, sensor: str) -> dict:
+    k, b = np.array(fit["K"]), np.array(fit["b"])
+    _, s = polar(k @ true.A, side="right")  # the compass's K is in gauss at the given field intensity
+    expected = true.inverse()
+    z = np.concatenate(
+        [((k - expected.A) / np.array(fit["sigma_K"])).ravel(), (b - expected.c) / np.array(fit["sigma_b"])]
+    )
+    unit, _ = BIAS_UNITS[sensor]
     return {
-        "ardupilot": {
-            "acc": fit_accel_offset_scale(faces(acc)),
-            "gyro": fit_gyro_bias(gyro_static),
-            "mag": fit_mag_ellipsoid(y, cov, intensity=INTENSITY),
-        },
-        "paper": {
-            "acc": fit_accel_regression(acc),
-            "gyro": fit_gyro(gyro_static, motions),
-            "mag": fit_mag_ellipsoid(y, cov, intensity=INTENSITY),
-        },
-        "ours": {
-            "acc": best_acc,
-            "gyro": fit_gyro(gyro_static, motions, accel=best_acc),
-            "mag": fit_mag(y, cov, euler, intensity=INTENSITY),
-        },
-        "hybrid": {"acc": hybrid},
+        "intrinsic_ppm": float(np.abs(s - np.eye(3)).max() * 1e6),
+        "bias": float(np.abs(k @ true.c + b).max() / unit),
+        "z_median": float(np.median(np.abs(z))),
+        "z_max": float(np.max(np.abs(z))),
     }
 
 
-def crb_z(fit, truth: Affine3) -> np.ndarray:
-    k = np.linalg.inv(truth.A)
-    err = np.concatenate([fit.K.ravel(), fit.b]) - np.concatenate([k.ravel(), -k @ truth.c])
-    with np.errstate(divide="ignore", invalid="ignore"):  # a bias-only fit has no bound on K
-        return np.abs(err) / np.sqrt(np.diag(fit.crb))
+def run_truth(seed: int, out: Path) -> dict:
+    truth = make_truth(seed)
+    path = out / f"truth_{seed}.toml"
+    path.write_text(truth.dumps())
+    bundle = out / f"session_{seed}"
+    started = time.monotonic()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mavcal",
+            "demo",
+            "--truth",
+            str(path),
+            "--speedup",
+            str(SPEEDUP),
+            "--out",
+            str(bundle),
+            "--json",
+            "--field-intensity",
+            str(truth.earth.field_intensity),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    row: dict = {"seed": seed, "exit": proc.returncode, "seconds": time.monotonic() - started}
+    result = json.loads((bundle / "result.json").read_text()) if (bundle / "result.json").exists() else {}
+    row["error"] = result.get("error")
+    calibration = bundle / "calibration.json"
+    if not calibration.exists():
+        return row
+    cal = json.loads(calibration.read_text())
+    row["sensors"] = {}
+    for name, fit in cal.get("sensors", {}).items():
+        sensor, instance = name[:-1], int(name[-1])
+        true = affine(truth, sensor, instance)
+        if true is not None and fit.get("sigma_K") is not None:
+            row["sensors"][name] = score_sensor(fit, true, sensor)
+    rig = cal.get("rig")
+    if rig:
+        estimated = np.radians([rig["estimated_deg"][n] for n in NAMES])
+        sigma = np.radians([rig["sigma_deg"][n] for n in NAMES])
+        row["rig"] = {
+            "error_deg": np.degrees(estimated - true_rig(truth)).tolist(),
+            "sigma_deg": np.degrees(sigma).tolist(),
+        }
+    verification = bundle / "verification.json"
+    if verification.exists():
+        summary = json.loads(verification.read_text())["summary"]
+        row["attitude"] = {k: summary[k] for k in ("ekf_full_fit", "ekf_before", "autopilot_after") if k in summary}
+    return row
 
 
-def attitude(truths, fits, rng, encoder, maneuvers):
-    t, e, r, seg = maneuvers
-    acc, gyro, mag, rig = sy.imu_recording(truths, t, e, r, seg, SIGMA, rng, encoder)
-    still = t < 2.0
-    noise = {
-        name: allan_noise(truths[name].inverse().apply(s.xyz[still]), RATE_HZ, sensor=name)
-        for name, s in (("acc", acc), ("gyro", gyro), ("mag", mag))
-    }
-    labels = {
-        "(i) uncalibrated": {"gyro": Affine3(np.eye(3), -truths["gyro"].c)},
-        "(ii) ArduPilot-style": {k: f.affine for k, f in fits["ardupilot"].items()},
-        "(iii) paper": {k: f.affine for k, f in fits["paper"].items()},
-        "(iv) ours": {k: f.affine for k, f in fits["ours"].items()},
-        "truth": {k: v.inverse() for k, v in truths.items()},
-    }
-    out = {}
-    for label, cal in labels.items():
-        check = check_attitude(acc, gyro, mag, rig, cal, noise=noise, label=label)
-        cross = max(m.cross_axis_max_deg for m in check.maneuvers)
-        out[label] = (check.rms_deg, check.max_deg, cross)
-    return out
+def busy_loops(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def report(rows: list[dict]) -> None:
+    print(
+        f"\n{len(rows)} truths, {sum(r['exit'] == 0 for r in rows)} passed end to end "
+        f"(exit codes {[r['exit'] for r in rows]})"
+    )
+    for r in rows:
+        if r["exit"] != 0:
+            print(f"  seed {r['seed']}: exit {r['exit']}: {r['error']}")
+    names = sorted({n for r in rows for n in r.get("sensors", {})})
+    print(
+        f"\n{'sensor':7s} {'intrinsic ppm med [max]':>24s} {'bias med [max]':>22s} {'|err|/sigma med':>16s} {'max':>6s}"
+    )
+    for name in names:
+        vals = [r["sensors"][name] for r in rows if name in r.get("sensors", {})]
+        ppm = np.array([v["intrinsic_ppm"] for v in vals])
+        bias = np.array([v["bias"] for v in vals])
+        zmed = np.median([v["z_median"] for v in vals])
+        zmax = np.max([v["z_max"] for v in vals])
+        unit = BIAS_UNITS[name[:-1]][1]
+        print(
+            f"{name:7s} {np.median(ppm):10.0f} [{ppm.max():8.0f}]   {np.median(bias):8.3f} [{bias.max():7.3f}]"
+            f" {unit:5s} {zmed:10.2f} {zmax:9.2f}"
+        )
+    rigs = [r["rig"] for r in rows if "rig" in r]
+    if rigs:
+        err = np.array([g["error_deg"] for g in rigs])
+        sig = np.array([g["sigma_deg"] for g in rigs])
+        print("\nrig self-calibration, estimate - truth (deg): median |err| [max], median sigma, median |err|/sigma")
+        for k, name in enumerate(NAMES):
+            print(
+                f"  {name:16s} {np.median(np.abs(err[:, k])):.4f} [{np.abs(err[:, k]).max():.4f}]  "
+                f"sigma {np.median(sig[:, k]):.4f}  |err|/sigma {np.median(np.abs(err[:, k]) / sig[:, k]):.2f}"
+            )
+    atts = [r["attitude"] for r in rows if "attitude" in r]
+    print("\nattitude over the 18 maneuvers, worst-maneuver deg: median [max] over truths")
+    for label in ("ekf_full_fit", "autopilot_after", "ekf_before"):
+        v = np.array([[a[label]["rms_deg"], a[label]["max_deg"]] for a in atts if a.get(label)], float)
+        if len(v):
+            print(
+                f"  {label:16s} RMS {np.median(v[:, 0]):6.3f} [{v[:, 0].max():6.3f}]  "
+                f"max {np.median(v[:, 1]):6.3f} [{v[:, 1].max():6.3f}]"
+            )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--truths", type=int, default=50)
-    parser.add_argument("--ekf-truths", type=int, default=8)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--truths", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=100)
+    parser.add_argument("--load", action="store_true", help="two busy loops beside the bench")
+    parser.add_argument("--out", type=Path, default=None, help="keep the truths and bundles here")
     args = parser.parse_args()
-    maneuvers = sy.verify_maneuvers(rate_hz=RATE_HZ)
-    started = time.process_time()
-    for plan_name in ("paper", "fast"):
-        data = plan_data(plans.NAMED_PLANS[plan_name]())
-        for rig_name in ("exact rig", "encoder errors"):
-            z: dict[str, list[np.ndarray]] = {}
-            k_err: dict[str, list[float]] = {}
-            att: dict[str, list[tuple]] = {}
-            for i in range(args.truths):
-                rng = np.random.default_rng([args.seed, i])
-                truths = {s: sy.draw_truth(rng, s) for s in ("acc", "gyro", "mag")}
-                encoder = sy.EncoderErrors.draw(rng) if rig_name == "encoder errors" else None
-                fits = fit_methods(*simulate(truths, data, rng, encoder))
-                for method, sensors in fits.items():
-                    for sensor, fit in sensors.items():
-                        key = f"{sensor:4s} {method:9s} {fit.method}"
-                        z.setdefault(key, []).append(crb_z(fit, truths[sensor]))
-                        km = np.abs(fit.K @ truths[sensor].A - np.eye(3)).max()
-                        ko = np.abs(fit.K @ truths[sensor].c + fit.b).max()
-                        k_err.setdefault(key, []).append((km, ko))
-                if i < args.ekf_truths:
-                    for label, v in attitude(truths, fits, rng, encoder, maneuvers).items():
-                        att.setdefault(label, []).append(v)
-            print(
-                f"\n=== plan {plan_name}, {rig_name}: {args.truths} truths "
-                f"({len(data[0])} poses, {len(data[2])} rotations)"
-            )
-            print(
-                f"{'sensor method':34s} {'|err|/CRB rms':>14s} {'max':>8s} "
-                f"{'max|KM-I| med':>14s} {'max|Ko+b| med':>14s}"
-            )
-            for key in sorted(z):
-                zz = np.array(z[key])
-                finite = zz[np.isfinite(zz)]
-                e = np.median(np.array(k_err[key]), axis=0)
-                print(f"{key:34s} {np.sqrt(np.mean(finite**2)):14.2f} {finite.max():8.1f} {e[0]:14.2e} {e[1]:14.2e}")
-            print(
-                f"attitude over the nine maneuvers x2 ({min(args.ekf_truths, args.truths)} truths), deg: "
-                "worst-axis RMS / max / cross-axis max, median [worst] over truths"
-            )
-            for label, rows in att.items():
-                a = np.array(rows)
-                med, worst = np.median(a, axis=0), a.max(axis=0)
-                print(
-                    f"  {label:22s} rms {med[0]:6.3f} [{worst[0]:6.3f}]  max {med[1]:6.3f} [{worst[1]:6.3f}]"
-                    f"  cross {med[2]:6.3f} [{worst[2]:6.3f}]"
-                )
-    print(f"\nCPU time {time.process_time() - started:.0f} s")
+    out = args.out or Path(tempfile.mkdtemp(prefix="mavcal-accuracy-"))
+    out.mkdir(parents=True, exist_ok=True)
+    loops = busy_loops(2) if args.load else []
+    rows = []
+    try:
+        for i in range(args.truths):
+            row = run_truth(args.seed + i, out)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    finally:
+        for p in loops:
+            p.kill()
+            p.wait()
+    (out / "accuracy.json").write_text(json.dumps(rows, indent=1))
+    report(rows)
+    print(f"\nbundles in {out}")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 
 from mavcal.calib.ekf import FilterSettings, Measurements, run_ekf, wrap
@@ -41,6 +42,8 @@ class AttitudeSettings:
     still_rate: float = 0.03
     #: an excursion from the start pose smaller than this is no maneuver, rad
     min_excursion: float = np.deg2rad(2.0)
+    #: a gap in the rig log longer than this (FC s) while the plate moved leaves the reference unknown there
+    max_reference_gap: float = 0.25
     filter: FilterSettings = field(default_factory=FilterSettings)
 
 
@@ -127,15 +130,25 @@ def _uniform(t: np.ndarray, xyz: np.ndarray, t0: float, dt: float, n: int) -> np
     return np.stack([np.interp(centres, t_mean[have, 0], mean[have, a]) for a in range(3)], axis=1)
 
 
-def _reference(rig: RigLog, t: np.ndarray, still_rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """Encoder attitude and stillness of the rig at the given FC times."""
+def _reference(rig: RigLog, t: np.ndarray, settings: AttitudeSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Encoder attitude, stillness and whether the encoders say where the plate was, at the given FC times.
+
+    Between two servo samples the joints follow a cubic through both positions and the servos' own present
+    velocities (a loaded host may poll them at a few Hz of bench time: a straight line would cut the corners
+    of every move). Across a gap in the rig log longer than ``max_reference_gap`` while the plate moved the
+    reference is unknown: those instants are not scored.
+    """
     t_rig = rig_time(rig)
     joints = np.unwrap(np.asarray(rig.joints, float), axis=0)
-    ref = np.stack([np.interp(t, t_rig, joints[:, a]) for a in range(3)], axis=1)
-    still_rig = (~np.asarray(rig.moving, bool)) & np.all(np.abs(rig.joint_rates) < still_rate, axis=1)
+    inside = np.clip(t, t_rig[0], t_rig[-1])
+    ref = CubicHermiteSpline(t_rig, joints, np.asarray(rig.joint_rates, float), axis=0)(inside)
+    still_rig = (~np.asarray(rig.moving, bool)) & np.all(np.abs(rig.joint_rates) < settings.still_rate, axis=1)
     idx = np.clip(np.searchsorted(t_rig, t), 1, len(rig) - 1)
-    still = still_rig[idx] & still_rig[idx - 1] & (t >= t_rig[0]) & (t <= t_rig[-1])
-    return ref, still
+    within = (t >= t_rig[0]) & (t <= t_rig[-1])
+    still = still_rig[idx] & still_rig[idx - 1] & within
+    held = still & np.all(np.abs(joints[idx] - joints[idx - 1]) < settings.still_rate * 0.1, axis=1)
+    known = within & ((t_rig[idx] - t_rig[idx - 1] <= settings.max_reference_gap) | held)
+    return ref, still, known
 
 
 def _start_pose(still: np.ndarray, length: int) -> slice:
@@ -166,7 +179,7 @@ def score(
     t, estimate = np.asarray(t, float), np.unwrap(np.asarray(estimate, float), axis=0)
     if len(t) < 2:
         raise InputError(f"attitude check{' ' + label if label else ''}: fewer than 2 attitude samples")
-    ref, still = _reference(rig, t, settings.still_rate)
+    ref, still, known = _reference(rig, t, settings)
     dt = float(np.median(np.diff(t)))
     start = _start_pose(still, max(2, int(settings.min_still_s / dt)))
     est = estimate.copy()
@@ -186,7 +199,9 @@ def score(
         amp = float(np.rad2deg(excursion[b:e][np.argmax(np.abs(excursion[b:e, axis])), axis]))
         base = f"{AXES[axis]} {amp:+.0f} deg"
         count[base] = count.get(base, 0) + 1
-        e_m = err[lo:hi]
+        e_m = err[lo:hi][known[lo:hi]]
+        if not len(e_m):
+            continue
         others = [a for a in range(3) if a != axis]
         maneuvers.append(
             ManeuverError(
@@ -237,7 +252,7 @@ def check_attitude(
     mag_xyz = calibrated("mag", truncation_corrected(mag.xyz, mag.quantum))
     mag_b, mag_fresh = _bin_mean(np.asarray(mag.t_fc, float), mag_xyz, t0, dt, n)
     grid = t0 + (np.arange(n) + 0.5) * dt
-    ref, still = _reference(rig, grid, settings.still_rate)
+    ref, still, _ = _reference(rig, grid, settings)
     start = _start_pose(still, max(2, int(settings.min_still_s * settings.rate_hz)))
     at_start = mag_fresh[start]
     if not at_start.any():
