@@ -71,7 +71,8 @@ def test_the_previous_unversioned_calibration_json_is_read():
     assert record.autopilot == "ardupilot" and record.sensors["gyro0"].b == [0.01, 0, 0]
     assert record.sensors["gyro0"].details == {"sensor": "gyro", "instance": 0}
     assert record.projection == {"values": {"INS_GYROFFS_X": 0.01}} and record.upload is None
-    assert record.to_dict() == previous | {"format_version": FORMAT_VERSION, "upload": None, "outcome": None}
+    added = {"format_version": FORMAT_VERSION, "upload": None, "outcome": None, "rig": None}
+    assert record.to_dict() == previous | added
 
 
 @pytest.mark.parametrize(
