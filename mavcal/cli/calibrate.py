@@ -33,12 +33,12 @@ def _add_calibrate_options(p: argparse.ArgumentParser, *, demo: bool) -> None:
             pair.add_argument(negative, dest=f.name, action="store_false", help=f"the opposite of {flag}")
         elif kind is dict:
             where.add_argument(
-                flag.removesuffix("s"), dest=f.name, action="append", type=_pair(f), metavar="NAME=VALUE",
+                flag.removesuffix("s"), dest=f.name, action="append", type=_pair, metavar="NAME=VALUE",
                 help=spec.help + " (repeatable)",
             )  # fmt: skip
         else:
             default = None if f.default is dataclasses.MISSING else f.default
-            where.add_argument(flag, type=_value(f, kind), default=default, choices=spec.choices, help=spec.help)
+            where.add_argument(flag, type=_value(kind), default=default, choices=spec.choices, help=spec.help)
     if not demo:
         p.add_argument("--sim", action="store_true", help="start the virtual bench and calibrate it (the demo)")
     p.add_argument("--quiet", action="store_true", help="no progress, only the verdict")
@@ -50,43 +50,30 @@ def _add_calibrate_options(p: argparse.ArgumentParser, *, demo: bool) -> None:
     bench.add_argument("--flavour", choices=AUTOPILOT_NAMES, default="ardupilot")
 
 
-def _value(f: dataclasses.Field, kind: type):
-    """An argparse type: the text as ``kind`` (integers also in hex), checked against the option's range."""
+def _value(kind: type):
+    """An argparse type: the text as ``kind`` (integers also in hex); ranges are checked with the other
+    inputs (mavcal.service.inputs), as for the API and the manifest."""
 
     def parse(text: str):
         try:
-            value = int(text, 0) if kind is int else kind(text)
+            return int(text, 0) if kind is int else kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
-        if kind in (int, float):
-            _check(f, value)
-        return value
 
     parse.__name__ = kind.__name__
     return parse
 
 
-def _pair(f: dataclasses.Field):
-    def parse(text: str) -> tuple[str, float]:
-        name, _, number = text.partition("=")
-        try:
-            value = float(number)
-        except ValueError:
-            value = None
-        if not name.strip() or value is None:
-            raise argparse.ArgumentTypeError(f"expected NAME=NUMBER, got {text!r}")
-        return name.strip(), value
-
-    return parse
-
-
-def _check(f: dataclasses.Field, value) -> None:
-    from mavcal.errors import InputError
-
+def _pair(text: str) -> tuple[str, float]:
+    """NAME=NUMBER, e.g. a threshold."""
+    name, _, number = text.partition("=")
     try:
-        f.metadata["spec"].check(f.name, value, "--")
-    except InputError as exc:
-        raise argparse.ArgumentTypeError(str(exc).replace("--.", "", 1)) from None
+        value = float(number)
+    except ValueError:
+        value = None
+    if not name.strip() or value is None:
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER, got {text!r}")
+    return name.strip(), value
 
 
 def calibrate_options(args: argparse.Namespace) -> options.CalibrateOptions:

@@ -175,7 +175,7 @@ def _given(table: tomlfile.Table, surface: str) -> dict[Any, Any]:
         if kind is dict:
             numbers = table.table(key)
             value = {name: numbers.get(name, float) for name in value}
-        options.spec(f.name).check(key, value, f"{table.source}: {table.path}")
+        options.spec(f.name).check(table.name(key), value, table.source)
         found[f] = value
     return found
 

@@ -15,13 +15,10 @@ from pathlib import Path
 from mavcal.errors import InputError
 from mavcal.rig.discovery import RigChoice
 from mavcal.rig.plans import Plan
+from mavcal.service import options
 
 #: Where sessions go when --out is not given (relative to the working directory).
 SESSIONS_DIR = Path("mavcal-sessions")
-#: Local gravity and field intensity on Earth's surface (9.76-9.83 m/s², 0.22-0.67 gauss), with a margin:
-#: a value outside is a typo (cm/s², nT, microtesla) that would scale every accelerometer or compass.
-GRAVITY_RANGE = (9.7, 9.9)
-FIELD_RANGE = (0.2, 0.7)
 
 
 @dataclass(frozen=True)
@@ -50,12 +47,7 @@ def check_options(opts) -> Plan:
 
     plan = plans.resolve(opts.plan)
     check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
-    for name, value, (lo, hi), unit in (
-        ("gravity", opts.gravity, GRAVITY_RANGE, "m/s²"),
-        ("field intensity", opts.field_intensity, FIELD_RANGE, "gauss"),
-    ):
-        if value is not None and not lo <= value <= hi:
-            raise InputError(f"{name} {value} {unit} is not one found on Earth's surface ({lo}..{hi} {unit})")
+    options.check(opts)  # ranges, choices and Earth's gravity and field: the options' one definition
     return plan
 
 

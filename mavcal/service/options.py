@@ -33,16 +33,30 @@ class Spec:
     lt: float | None = None
     manifest_key: str | None = None
     exclusive: str | None = None  #: options sharing this name are given one at a time (the rig)
+    #: (lo, hi, unit): what Earth's surface has; a value outside is a typo (another unit) and refused
+    on_earth: tuple[float, float, str] | None = None
 
-    def check(self, name: str, value: Any, where: str) -> None:
-        """InputError naming ``where``.``name`` for a value outside the choices or the range."""
+    def problem(self, label: str, value: Any) -> str | None:
+        """What is wrong with ``value`` (outside the choices, the range, or Earth's values), ``label`` naming it."""
+        if value is None:
+            return None
         if self.choices is not None and value not in self.choices:
-            raise InputError(f"{where}.{name}: expected one of {', '.join(self.choices)}, got {value!r}")
+            return f"{label}: expected one of {', '.join(self.choices)}, got {value!r}"
         for bound, ok, words in ((self.gt, lambda b: value > b, "above"), (self.ge, lambda b: value >= b, "at least")):
             if bound is not None and not ok(bound):
-                raise InputError(f"{where}.{name}: must be {words} {bound:g}, got {value}")
+                return f"{label}: must be {words} {bound:g}, got {value}"
         if self.lt is not None and not value < self.lt:
-            raise InputError(f"{where}.{name}: must be below {self.lt:g}, got {value}")
+            return f"{label}: must be below {self.lt:g}, got {value}"
+        if self.on_earth is not None and not self.on_earth[0] <= value <= self.on_earth[1]:
+            lo, hi, unit = self.on_earth
+            return f"{label} {value} {unit} is not one found on Earth's surface ({lo}..{hi} {unit})"
+        return None
+
+    def check(self, label: str, value: Any, where: str = "") -> None:
+        """InputError (``where``: e.g. the file) when :meth:`problem` finds something."""
+        problem = self.problem(label, value)
+        if problem is not None:
+            raise InputError(f"{where}: {problem}" if where else problem)
 
 
 def _option(default: Any = None, *, factory: Any = None, **spec: Any) -> Any:
@@ -80,12 +94,19 @@ class CalibrateOptions:
         factory=dict, help="acceptance thresholds, e.g. verify_rms_deg=1.0 (default: the session's)",
         surfaces=("cli", "api", "batch"),
     )  # fmt: skip
+    # Earth's surface has 9.76-9.83 m/s² and 0.22-0.67 gauss: the margins catch cm/s², nT and microtesla
     gravity: float = _option(G0, help="local gravity magnitude, m/s² (default: standard, as the autopilots assume)",
-                             gt=0, surfaces=("cli", "api", "batch"))  # fmt: skip
+                             gt=0, on_earth=(9.7, 9.9, "m/s²"), surfaces=("cli", "api", "batch"))  # fmt: skip
     field_intensity: float | None = _option(
         help="local magnetic field intensity, gauss (default: keep the compass's own scale)", gt=0,
-        surfaces=("cli", "api", "batch"),
+        on_earth=(0.2, 0.7, "gauss"), surfaces=("cli", "api", "batch"),
     )  # fmt: skip
+
+
+def check(opts: CalibrateOptions) -> None:
+    """InputError naming the first option outside its choices, its range or what Earth's surface has."""
+    for f in dataclasses.fields(opts):
+        f.metadata["spec"].check(f.name.replace("_", " "), getattr(opts, f.name))
 
 
 def spec(name: str) -> Spec:

@@ -7,7 +7,7 @@ import argparse
 
 import pytest
 
-from mavcal.cli import build_parser
+from mavcal.cli import build_parser, main
 from mavcal.cli import calibrate as service_cli
 from mavcal.errors import InputError
 from mavcal.fleet import manifest
@@ -73,19 +73,38 @@ def test_the_three_surfaces_hand_the_session_the_same_options(tmp_path):
 @pytest.mark.parametrize(
     ("flag", "message"),
     [
-        (["--gravity", "0"], "gravity: must be above 0"),
-        (["--expected-uid", "-1"], "expected_uid: must be at least 0"),
-        (["--fc-sysid", "300"], "fc_sysid: must be below 256"),
-        (["--threshold", "verify_rms_deg"], "expected NAME=NUMBER"),
-        (["--autopilot", "inav"], "invalid choice"),
+        (["--gravity", "0"], "gravity: must be above 0, got 0.0"),
+        (["--gravity", "980.665"], "gravity 980.665 m/s² is not one found on Earth's surface"),
+        (["--expected-uid", "-1"], "expected uid: must be at least 0, got -1"),
+        (["--fc-sysid", "300"], "fc sysid: must be below 256, got 300"),
     ],
 )
-def test_a_value_outside_its_option_s_range_is_a_usage_error(flag, message, capsys):
-    with pytest.raises(SystemExit) as exit_:
-        _calibrate_parser().parse_args(["--fc", "udp:14550", *flag])
-    assert exit_.value.code == 2 and message in capsys.readouterr().err
+def test_a_value_outside_its_option_s_range_is_the_same_usage_error_on_every_surface(
+    flag, message, capsys, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "--fc", "udp:14550", *flag]) == 2
+    assert message in capsys.readouterr().err
+    name = flag[0][2:].replace("-", "_")
+    value = options.kind(next(f for f in options.options("cli") if f.name == name))(float(flag[1]))
+    with pytest.raises(InputError, match=message):  # the same words for the API (400) and the fleet
+        options.check(options.CalibrateOptions(fc="udp:14550", **{name: value}))
+
+
+def test_malformed_flags_are_argparse_s_usage_error(capsys):
+    for flag in (["--threshold", "verify_rms_deg"], ["--autopilot", "inav"], ["--gravity", "much"]):
+        with pytest.raises(SystemExit) as exit_:
+            _calibrate_parser().parse_args(["--fc", "udp:14550", *flag])
+        assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "expected NAME=NUMBER" in err and "invalid choice" in err and "expected float, got 'much'" in err
+
+
+def test_the_api_refuses_what_the_schema_refuses():
     with pytest.raises(Exception, match="greater than 0"):
         JobRequest(rig="r", gravity=0)
+    with pytest.raises(Exception, match="less than 18446744073709551616"):
+        JobRequest(rig="r", expected_uid=2**64)
 
 
 def test_the_light_autopilot_names_are_the_registry_s():
