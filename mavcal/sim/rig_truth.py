@@ -33,6 +33,8 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from mavcal.tomlfile import Table
+
 JOINT_NAMES = ("roll", "pitch", "yaw")  #: the order of every angle triple in mavcal
 DEFAULT_IDS = {"roll": 3, "pitch": 2, "yaw": 1}
 
@@ -50,28 +52,30 @@ class JointTruth:
     overload_at_s: float | None = None
 
     @classmethod
-    def from_dict(cls, name: str, d: dict) -> JointTruth:
-        _no_unknown_keys(f"rig.{name}", d, cls)
+    def from_dict(cls, t: Table) -> JointTruth:
+        """One joint's table ``rig.<name>``; InputError naming the bad key or value."""
+        t.only(*(f.name for f in fields(cls)))
+        name = t.path.rsplit(".", 1)[-1]
 
-        def num(key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-            return _num(d.get(key, 0.0), f"rig.{name}.{key}", lo, hi)
+        def num(key: str, lo: float | None = None, hi: float | None = None) -> float:
+            return t.get(key, float, 0.0, lo=lo, hi=hi)
 
-        direction = _integer(d.get("direction", 1), f"rig.{name}.direction", -1, 1)
-        if direction == 0:
-            raise ValueError(f"rig.{name}.direction must be +1 or -1, got 0")
-        errs = d.get("axis_error_rad", [0.0, 0.0])
+        errs = t.data.get("axis_error_rad", [0.0, 0.0])
         if not isinstance(errs, list | tuple) or len(errs) != 2:
-            raise ValueError(f"rig.{name}.axis_error_rad must be a list of two angles in rad, got {errs!r}")
+            raise t.fail(f"{t.name('axis_error_rad')} must be a list of two angles in rad, got {errs!r}")
         return cls(
-            id=_integer(d.get("id", DEFAULT_IDS[name]), f"rig.{name}.id", 0, 252),
+            id=t.get("id", int, DEFAULT_IDS[name], lo=0, hi=252),
             offset_steps=num("offset_steps", -4096.0, 4096.0),
-            direction=direction,
+            direction=t.get("direction", int, 1, choices=(1, -1)),
             backlash_deg=num("backlash_deg", 0.0, 10.0),
             encoder_nonlinearity_deg=num("encoder_nonlinearity_deg", 0.0, 5.0),
             encoder_nonlinearity_phase_rad=num("encoder_nonlinearity_phase_rad"),
-            axis_error_rad=[_num(e, f"rig.{name}.axis_error_rad", -0.1, 0.1) for e in errs],
+            axis_error_rad=[
+                Table({"axis_error_rad": e}, t.source, t.path).get("axis_error_rad", float, lo=-0.1, hi=0.1)
+                for e in errs
+            ],
             initial_deg=num("initial_deg", -360.0, 360.0),
-            overload_at_s=num("overload_at_s", 0.0) if "overload_at_s" in d else None,
+            overload_at_s=num("overload_at_s", 0.0) if "overload_at_s" in t else None,
         )
 
     def to_dict(self) -> dict:
@@ -99,24 +103,20 @@ class RigTruth:
 
     @classmethod
     def from_dict(cls, d: dict) -> RigTruth:
-        """The [rig] table; raises ValueError naming the bad key or value."""
-        if not isinstance(d, dict):
-            raise ValueError(f"[rig] must be a table, got {type(d).__name__}")
-        _no_unknown_keys("rig", d, cls)
-        truth = cls(**{name: JointTruth.from_dict(name, _table(d, name)) for name in JOINT_NAMES})
+        """The [rig] table; InputError naming the bad key or value."""
+        t = Table(d, "truth", "rig")
+        t.only(*(f.name for f in fields(cls)))
+        truth = cls(**{name: JointTruth.from_dict(t.table(name)) for name in JOINT_NAMES})
         for name in ("baud_check", "wire_timing"):
-            value = d.get(name, True)
-            if not isinstance(value, bool):
-                raise ValueError(f"rig.{name} must be true or false, got {value!r}")
-            setattr(truth, name, value)
+            setattr(truth, name, t.get(name, bool, True))
         for name in ("status_drop_probability", "status_corrupt_probability"):
-            setattr(truth, name, _num(d.get(name, 0.0), f"rig.{name}", 0.0, 1.0))
+            setattr(truth, name, t.get(name, float, 0.0, lo=0.0, hi=1.0))
         if truth.status_drop_probability + truth.status_corrupt_probability > 1.0:
-            raise ValueError("rig.status_drop_probability + rig.status_corrupt_probability must not exceed 1")
-        truth.fault_seed = _integer(d.get("fault_seed", 0), "rig.fault_seed", 0, 2**63 - 1)
+            raise t.fail("rig.status_drop_probability + rig.status_corrupt_probability must not exceed 1")
+        truth.fault_seed = t.get("fault_seed", int, 0, lo=0, hi=2**63 - 1)
         ids = [j.id for j in truth.joints]
         if len(set(ids)) != 3:
-            raise ValueError(f"rig.roll/pitch/yaw ids must differ, got {ids}")
+            raise t.fail(f"rig.roll/pitch/yaw ids must differ, got {ids}")
         return truth
 
     @classmethod
@@ -144,32 +144,3 @@ class RigTruth:
             fault_seed=self.fault_seed,
         )
         return d
-
-
-def _no_unknown_keys(where: str, d: dict, cls: type) -> None:
-    unknown = sorted(set(d) - {f.name for f in fields(cls)})
-    if unknown:
-        raise ValueError(f"unknown key(s) in [{where}]: {', '.join(unknown)}")
-
-
-def _table(d: dict, name: str) -> dict:
-    value = d.get(name, {})
-    if not isinstance(value, dict):
-        raise ValueError(f"rig.{name} must be a table, got {value!r}")
-    return value
-
-
-def _num(value: object, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{key} must be a number, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{key} = {value} is outside [{lo}, {hi}]")
-    return float(value)
-
-
-def _integer(value: object, key: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{key} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{key} = {value} is outside [{lo}, {hi}]")
-    return value

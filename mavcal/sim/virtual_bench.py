@@ -54,10 +54,7 @@ def run(
             raise InputError(f"--state-dir {state_dir}: {exc.strerror}") from None
     noise_seed = seed if seed is not None else truth.seed if truth.seed is not None else DEFAULT_SEED
     rng = np.random.default_rng(noise_seed)  # noise and link faults are reproducible too
-    try:
-        rig_truth = RigTruth.from_dict(truth.rig)
-    except (TypeError, ValueError, KeyError) as exc:
-        raise InputError(f"truth: [rig]: {exc}") from None
+    rig_truth = RigTruth.from_dict(truth.rig)  # InputError naming the key
     clock = SimClock(speedup)
     link = UdpLink(mavlink, truth.link, rng)
     rig = RigEmulator(clock, rig_truth, serial_link)

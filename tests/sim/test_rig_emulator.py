@@ -25,6 +25,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavcal.conventions import frames
+from mavcal.errors import InputError
 from mavcal.sim.dxl_protocol import Instruction, instruction_packet
 from mavcal.sim.plate import Plate, joint_steps
 from mavcal.sim.rig_truth import RigTruth
@@ -430,7 +431,7 @@ def test_truth_round_trips_through_toml_and_rejects_bad_values():
         ({"roll": {"id": 1}}, "ids"),
         ({"wire_timing": 1}, "rig.wire_timing"),
     ]:
-        with pytest.raises(ValueError, match=named):
+        with pytest.raises(InputError, match=named):
             RigTruth.from_dict(bad)
 
 
