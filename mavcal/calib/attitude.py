@@ -169,11 +169,15 @@ def score(
     settings: AttitudeSettings | None = None,
     field_ned: np.ndarray | None = None,
     gated: dict[str, int] | None = None,
+    heading_per_maneuver: bool = False,
 ) -> AttitudeCheck:
     """Score an attitude estimate (times on the FC's clock) on every maneuver after the first still pose.
 
     Its heading is first shifted to the encoders' on that pose (an autopilot's yaw is magnetic, the rig's
     yaw zero is not north); the EKF of :func:`check_attitude` is already aligned there.
+    ``heading_per_maneuver``: the heading is aligned again on each maneuver's opening still time, for an
+    estimator whose heading reference moves (ArduPilot's EKF3 drifted ~0.05 deg/s on SITL after
+    converging, learning its compass and field states for minutes).
     """
     settings = settings or AttitudeSettings()
     t, estimate = np.asarray(t, float), np.unwrap(np.asarray(estimate, float), axis=0)
@@ -200,6 +204,10 @@ def score(
         base = f"{AXES[axis]} {amp:+.0f} deg"
         count[base] = count.get(base, 0) + 1
         e_m = err[lo:hi][known[lo:hi]]
+        opening = np.arange(lo, b)[still[lo:b] & known[lo:b]]
+        if heading_per_maneuver and opening.size:
+            e_m = e_m.copy()
+            e_m[:, 2] = np.rad2deg(wrap(np.deg2rad(e_m[:, 2] - np.median(err[opening, 2]))))
         if not len(e_m):
             continue
         others = [a for a in range(3) if a != axis]

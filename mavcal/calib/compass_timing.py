@@ -14,9 +14,14 @@ measured. Everything is estimated from the data:
   reading first appears in the first message after the read);
 * the averaging latency (how long before its read the reading's field was, on average, measured) by
   the shift that best explains the change between consecutive readings by the gyro's rotation over
-  that interval: d m / dt = -K [w]x K^-1 (m - b) is linear in the products w_i m_j, w_i, m_j and 1
-  whatever the compass's K and b, so a least-squares fit's residual is smallest at the right shift.
-  Without motion it falls back to half a hold, the midpoint of a uniform average.
+  that interval: d m / dt = -w x (m - b) with the hard iron b fitted by least squares (soft iron of a
+  few percent barely bends it); the residual is smallest at the right shift. (The exact form
+  -K [w]x K^-1 (m - b), linear in w_i m_j, has 48 unknowns and overfits a verify plan's few ramps: on
+  the bench it put the shift 30 ms late where this one is within 5 ms.)
+  Without motion it falls back to half a hold, the midpoint of a uniform average. The shift is measured
+  against the gyro's own time base, which a firmware low-pass delays too (20 Hz: about 11 ms): that is
+  the base the rig log is aligned to (service.phase.refine_by_rates) and the one an attitude filter
+  fusing both needs.
 
 Streams whose compass is read at least as often as they are sent (PX4, a bench) keep every sample.
 """
@@ -33,6 +38,8 @@ from mavcal.samples import Series
 MOTION_RATE = np.deg2rad(5.0)
 #: at least this many moving pairs are needed to measure the latency
 MIN_MOVING_PAIRS = 20
+#: how far the compass may lead the gyro (s): only by the gyro's own low-pass delay (20 Hz: 11 ms)
+MAX_LEAD_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -63,13 +70,14 @@ def fresh_compass(mag: Series, gyro: Series | None = None) -> tuple[Series, Comp
         return _take(mag, valid, t), CompassTiming(0.0, 0.0, 0.0, False, len(t), len(t))
     stream_dt = float(np.median(np.diff(t)))
     changed = np.concatenate([[True], np.any(xyz[1:] != xyz[:-1], axis=1)])
-    period = _hold(t[changed], stream_dt)
+    seen = np.flatnonzero(changed)[1:]  # observed changes (the first message is no sign of a read)
+    period = _hold(t[seen], stream_dt)
     if period <= 1.5 * stream_dt:  # read at least as often as sent: every message is a sample
         keep = np.arange(len(t))
         read = t
     else:
         keep = _fresh_indices(t, changed, period, stream_dt)
-        read = _read_times(t[keep], period, stream_dt)
+        read = _read_times(t[keep], t[seen], period, stream_dt)
     averaging, measured = _averaging_latency(read, xyz[keep], gyro, period)
     timing = CompassTiming(
         period_s=period,
@@ -111,16 +119,16 @@ def _fresh_indices(t: np.ndarray, changed: np.ndarray, period: float, stream_dt:
     return np.asarray(keep, int)
 
 
-def _read_times(t_first: np.ndarray, period: float, stream_dt: float) -> np.ndarray:
+def _read_times(t_first: np.ndarray, t_changes: np.ndarray, period: float, stream_dt: float) -> np.ndarray:
     """Each reading's read instant: the grid point of period ``period`` at or before its first message.
 
-    The phase is where the residues of the first-message times (mod period) begin: they lie within one
-    stream period after the reads, so the largest empty arc of the circle ends at the read phase.
+    The phase is where the residues of the change times (mod period) begin: they lie within one stream
+    period after the reads, so the largest empty arc of the circle ends at the read phase.
     """
-    residue = np.sort(np.mod(t_first - t_first[0], period))
+    residue = np.sort(np.mod(t_changes - t_changes[0], period))
     arcs = np.diff(np.concatenate([residue, [residue[0] + period]]))
     k = int(np.argmax(arcs))
-    phase = t_first[0] + residue[(k + 1) % len(residue)]
+    phase = t_changes[0] + residue[(k + 1) % len(residue)]
     read = phase + np.floor((t_first - phase) / period + 1e-9) * period
     late = t_first - read > 2.0 * stream_dt  # the grid does not explain it (a slipped read): as sent
     return np.where(late, t_first, read)
@@ -149,13 +157,13 @@ def _averaging_latency(
         if moving.sum() < MIN_MOVING_PAIRS:
             return None
         m, wm = mid[moving], w[moving]
-        regressors = np.column_stack([(wm[:, :, None] * m[:, None, :]).reshape(len(m), 9), wm, m, np.ones(len(m))])
-        rate = dm[moving] / dt[moving][:, None]
-        solution, *_ = np.linalg.lstsq(regressors, rate, rcond=None)  # rank-deficient on single-axis turns
-        return float(np.sum((rate - regressors @ solution) ** 2) / moving.sum())
+        lhs = (dm[moving] / dt[moving][:, None] + np.cross(wm, m)).ravel()  # = w x b
+        regressors = np.stack([np.cross(wm, e) for e in np.eye(3)], axis=2).reshape(-1, 3)
+        hard_iron, *_ = np.linalg.lstsq(regressors, lhs, rcond=None)
+        return float(np.sum((lhs - regressors @ hard_iron) ** 2) / moving.sum())
 
     step = max(period / 40, 1e-3)
-    shifts = np.arange(-period / 2, 1.5 * period + step / 2, step)
+    shifts = np.arange(-MAX_LEAD_S, 1.5 * period + step / 2, step)
     costs = [cost(float(s)) for s in shifts]
     if any(c is None for c in costs):
         return fallback, False

@@ -204,6 +204,16 @@ class Vehicle:
             [int(found[n]) for n in mag_names if found.get(n)],
         )
 
+    def wait_started(self, names: tuple[str, ...], timeout: float = 60.0) -> float:
+        """Wait until the firmware has finished starting: every parameter in ``names`` (set once its
+        sensors registered) non-zero. Host seconds waited; LinkError after ``timeout``. Read through a
+        reader of its own: whether a value is 0 does not depend on the wire encoding, and the identity
+        (device ids included) must only be read once this returns."""
+        from mavcal.mavlink_bridge.settle import wait_started
+
+        reader = ParamClient(self.link, self.target, lambda: "c_cast", attempts=3, timeout=0.5)
+        return wait_started(reader, names, timeout)
+
     def _from_vehicle(self, msg) -> bool:
         return (msg.get_srcSystem(), msg.get_srcComponent()) == self.target
 

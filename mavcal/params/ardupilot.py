@@ -33,6 +33,9 @@ COMPASS_SCALE_RANGE = (1 / 1.5, 1.5)
 
 #: Parameters that act only after a reboot (autopilot_facts.md §1.2, §1.4, §1.7, §2.5).
 REBOOT_PREFIXES = ("INS_TCAL", "CUST_ROT", "COMPASS_PRIO", "COMPASS_ENABLE")
+#: calibration values EKF3 has learned biases and field states against: after a change without a reboot its
+#: attitude re-converges for tens of seconds (seen on SITL: heading -9 -> -2 -> +4 deg, roll/pitch 2-2.5 deg)
+SETTLE_PREFIXES = ("INS_", "COMPASS_", "AHRS_", "CUST_ROT")
 #: Stand-in for an exactly zero accel offset, which fails the pre-arm check (m/s², §1.5).
 NONZERO_ACCEL_OFFSET = 1e-6
 
@@ -142,6 +145,10 @@ def storage_instance(params: Params, sensor: str, stream_instance: int) -> int:
 
 def needs_reboot(name: str) -> bool:
     return name.startswith(REBOOT_PREFIXES)
+
+
+def reboot_settles(changed: list[str]) -> bool:
+    return any(n.startswith(SETTLE_PREFIXES) for n in changed)
 
 
 def instances(params: Params, sensor: str) -> list[int]:
@@ -381,6 +388,7 @@ class ArduPilot:
     imu_sources = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
     param_files = ("ardupilot.param", "ardupilot.parm")  # Mission Planner's and MAVProxy's
     boot_learners = ("INS_GYR_CAL",)
+    started_params = ("INS_ACC_ID", "INS_GYR_ID")  # written when the IMU registers (read 0 before, on SITL)
     rules = RULES
 
     offset_names = staticmethod(offset_names)
@@ -391,6 +399,7 @@ class ArduPilot:
     chain = staticmethod(chain)
     neutral = staticmethod(neutral)
     needs_reboot = staticmethod(needs_reboot)
+    reboot_settles = staticmethod(reboot_settles)
     prearm_problems = staticmethod(prearm_problems)
     save_commands = staticmethod(save_commands)
     learner_notes = staticmethod(learner_notes)

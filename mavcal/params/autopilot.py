@@ -32,6 +32,7 @@ class Autopilot(Protocol):
     imu_sources: tuple[str, ...]  #: IMU message types, most preferred first
     param_files: tuple[str, ...]  #: the session's parameter files in the firmware's own formats, main one first
     boot_learners: tuple[str, ...]  #: parameters that make the firmware re-learn gyro offsets by itself
+    started_params: tuple[str, ...]  #: set by the firmware once its sensors registered (0 while it starts)
     rules: list[Rule]  #: documented ranges and sanity limits
 
     # -- names and instances --------------------------------------------------------------
@@ -59,6 +60,11 @@ class Autopilot(Protocol):
     def neutral(self, params: Params) -> dict[str, float]: ...
 
     def needs_reboot(self, name: str) -> bool: ...
+
+    def reboot_settles(self, changed: list[str]) -> bool:
+        """Whether a reboot after these changes lets the estimator start from the new values, where it
+        would otherwise take long to re-converge from states learned on the old ones."""
+        ...
 
     def prearm_problems(self, merged: Params, values: Params) -> list[str]: ...
 

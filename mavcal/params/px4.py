@@ -78,6 +78,11 @@ def needs_reboot(name: str) -> bool:
     return name in REBOOT_REQUIRED
 
 
+def reboot_settles(changed: list[str]) -> bool:
+    """PX4 applies calibration values live and its estimator resets on them: no reboot."""
+    return False
+
+
 def instances(params: Params, sensor: str) -> list[int]:
     """Slots whose parameters exist and whose device id, if listed, is set."""
     return [
@@ -253,6 +258,7 @@ class PX4:
     imu_sources = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
     param_files = ("px4.params",)  # QGroundControl's
     boot_learners = ("IMU_GYRO_CAL_EN",)
+    started_params = ()  # not measured on PX4: nothing to wait for
     rules = RULES
 
     offset_names = staticmethod(offset_names)
@@ -264,6 +270,7 @@ class PX4:
     stream_chain = staticmethod(stream_chain)
     neutral = staticmethod(neutral)
     needs_reboot = staticmethod(needs_reboot)
+    reboot_settles = staticmethod(reboot_settles)
     prearm_problems = staticmethod(prearm_problems)
     save_commands = staticmethod(save_commands)
     learner_notes = staticmethod(learner_notes)

@@ -129,6 +129,8 @@ class _Session:
         self.thresholds = {**DEFAULT_THRESHOLDS, **opts.thresholds}
         self.changed = False  #: any parameter written since the backup
         self.shortfalls: dict[str, list[str]] = {}
+        self.convergence: dict[str, dict] = {}  #: per verify phase, the wait for the estimator before it
+        self.started_after_s = 0.0
 
     # -- the whole job ------------------------------------------------------------------------------
     def run(self, inputs: Inputs) -> None:
@@ -145,6 +147,7 @@ class _Session:
             try:
                 self._identify(vehicle, rig_config, plan)
                 try:
+                    self._settle(vehicle, "verify_before")
                     before = self._record(vehicle, rig, verify, "verify_before")
                     calib = self._record(vehicle, rig, plan, "calibration")
                     data = raw_recording(calib, self.flavour, self.backup)
@@ -152,6 +155,7 @@ class _Session:
                     projection = self._project(fit)
                     if self.opts.upload:
                         self._upload(vehicle, projection)
+                    self._settle(vehicle, "verify_after")
                     after = self._record(vehicle, rig, verify, "verify_after")
                     self._verify(fit, projection, data, before, after)
                 except BaseException:
@@ -162,8 +166,14 @@ class _Session:
 
     # -- phases -------------------------------------------------------------------------------------
     def _identify(self, vehicle, rig_config, plan) -> None:
+        from mavcal.params.autopilot import autopilot
         from mavcal.rig import plans
 
+        # parameters read while the firmware still starts are not final (ArduPilot: INS_ACC_ID 0 until
+        # the IMU registers): wait for that before the identity, the backup and anything that moves
+        self.emit("connect", step="waiting for the autopilot to finish starting")
+        ap = autopilot(vehicle.autopilot)
+        self.started_after_s = vehicle.wait_started(ap.started_params)
         ident = vehicle.identity
         self.result.identity = ident.to_dict()
         if self.opts.autopilot != "auto" and ident.autopilot != self.opts.autopilot:
@@ -178,12 +188,19 @@ class _Session:
         from mavcal.params.upload import write_backup
 
         self.backup_path = write_backup(self.bundle / "params", self.backup, self.types, ident.sysid, ident.compid)
+        missing = [s for s in ("acc", "gyro") if 0 not in ap.instances(self.backup, s)]
+        if missing:  # found now, before the rig moves, rather than by the projection after the whole plan
+            raise LinkError(
+                f"{ap.label} reports no primary {' or '.join(missing)} (its calibration parameters or device "
+                f"id are missing: {', '.join(ap.id_name(s, 0) for s in missing)}); is it still starting?"
+            )
         write_json(
             self.bundle / "manifest.json",
             {
                 "mavcal_version": __version__,
                 "created": dt.datetime.now(dt.UTC).isoformat(),
                 "identity": self.result.identity,
+                "started_after_s": self.started_after_s,
                 "fc": self.opts.fc,
                 "backup": self.backup_path.relative_to(self.bundle),
                 "rig_config": rig_config.to_toml(),
@@ -265,18 +282,37 @@ class _Session:
         return projection
 
     def _upload(self, vehicle, projection) -> None:
+        from mavcal.params.autopilot import autopilot
         from mavcal.params.upload import upload
 
         self.emit("upload")
         self.changed = True
         report = upload(vehicle, projection.values, self.bundle, current=self.backup)
+        settle_reboot = not report.rebooted and autopilot(self.flavour).reboot_settles(list(report.changed))
+        if settle_reboot:  # the estimator starts afresh on the new values instead of unlearning the old ones
+            self.emit("upload", step="rebooting so that the estimator starts from the new calibration")
+            vehicle.reboot()
+            vehicle.wait_started(autopilot(self.flavour).started_params)
         self.result.calibration.upload = {
             "changed": {n: list(v) for n, v in report.changed.items()},
-            "rebooted": report.rebooted,
+            "rebooted": report.rebooted or settle_reboot,
+            "rebooted_for_estimator": settle_reboot,
             "post_steps": list(report.post_steps),
             "notes": list(report.notes),
         }
         write_json(self.bundle / "calibration.json", self.result.calibration)
+
+    def _settle(self, vehicle, before: str) -> None:
+        """Bring the autopilot to a converged estimator (plate still) before its ATTITUDE is judged in
+        ``before``; bounded, and reported in the progress and the bundle (convergence.json)."""
+        from mavcal.mavlink_bridge.settle import wait_converged
+
+        def progress(waited: float, spans: tuple[float, float, float]) -> None:
+            self.emit("settle", before=before, waited_s=round(waited, 1), spans_deg=[round(v, 3) for v in spans])
+
+        self.emit("settle", before=before, waited_s=0.0)
+        self.convergence[before] = wait_converged(vehicle, on_progress=progress).to_dict()
+        write_json(self.bundle / "convergence.json", self.convergence)
 
     def _restore(self, vehicle) -> None:
         if not self.changed:
@@ -302,6 +338,7 @@ class _Session:
         write_json(self.bundle / "calibration.json", self.result.calibration)
         held = {**self.backup, **projection.values} if self.opts.upload else None
         verification, checks = verify(fit, before, after, self.flavour, self.backup, held, noise, self.opts.gravity)
+        verification["convergence"] = self.convergence
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
         plots = fit_plot_data(data, fit, noise)

@@ -3,7 +3,9 @@
 Each maneuver of the `verify` plan (level -> roll/pitch/yaw of 15, 30, -30 deg -> level, twice) is
 scored for several attitude sources by mavcal.calib.attitude: the autopilot's own ATTITUDE and mavcal's EKF
 on the sensors as the FC sent them (before; after, i.e. what the autopilot now holds) and with the full fit
-applied. Every source starts, and has its heading aligned, on the phase's first still pose.
+applied. Every source starts, and has its heading aligned, on the phase's first still pose; the autopilot's
+own heading reference moves (EKF3 keeps learning for minutes), so its ATTITUDE is aligned again on each
+maneuver's opening still time.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def autopilot_check(phase: Phase, label: str) -> AttitudeCheck | None:
     t_fc, _, euler = phase.attitude
     if len(t_fc) < 2:
         return None
-    return score(np.asarray(t_fc, float), np.asarray(euler, float), phase.rig, label=label)
+    return score(np.asarray(t_fc, float), np.asarray(euler, float), phase.rig, label=label, heading_per_maneuver=True)
 
 
 def verify(

@@ -6,29 +6,71 @@ learns the remaining gyro bias; ki = kp²/4 makes the loop critically damped (ti
 2/kp s, no slow bias mode). The earth field reference is the truth's (the real FC gets it from
 its world magnetic model). Plain floats: it runs at 100 Hz on gyro averages, where numpy calls cost more
 than the arithmetic.
+
+With a :class:`Learning` schedule it converges the way ArduPilot's EKF3 does on SITL: like a Kalman
+filter whose covariance shrinks, it learns fast after a boot and ever more slowly afterwards, so new
+calibration values without a reboot meet stale learned states (a gyro bias learned on the old offsets,
+a heading held against the old compass) and take tens of seconds to be unlearned (the heading swings,
+roll and pitch carry degrees meanwhile), where a reboot starts afresh.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 
+@dataclass(frozen=True)
+class Learning:
+    """Gains that shrink from their boot values to a floor over ``settle_s`` (a covariance converging)."""
+
+    kp: float = 1.0  #: tilt gain, 1/s (roll and pitch carry a gyro bias error of b/kp rad)
+    ki_boot: float = 0.25  #: bias learning gain right after boot (kp²/4: critically damped)
+    ki_floor: float = 0.01  #: once converged: a changed bias takes about kp/ki = 100 s to unlearn
+    kp_mag_boot: float = 1.0  #: heading gain after boot, 1/s
+    kp_mag_floor: float = 0.05  #: once converged: a changed compass takes about 20 s to be followed
+    settle_s: float = 10.0  #: time constant of the shrinking, s since boot
+
+    def gains(self, age: float) -> tuple[float, float, float]:
+        """(kp, ki, kp_mag) ``age`` s after boot."""
+        decay = math.exp(-age / self.settle_s)
+        return (
+            self.kp,
+            self.ki_floor + (self.ki_boot - self.ki_floor) * decay,
+            self.kp_mag_floor + (self.kp_mag_boot - self.kp_mag_floor) * decay,
+        )
+
+
 class Mahony:
-    def __init__(self, field_ned: np.ndarray, kp: float = 1.0, ki: float = 0.25, kp_mag: float = 1.0) -> None:
+    def __init__(
+        self,
+        field_ned: np.ndarray,
+        kp: float = 1.0,
+        ki: float = 0.25,
+        kp_mag: float = 1.0,
+        learning: Learning | None = None,
+    ) -> None:
         mx, my, _ = (float(v) for v in field_ned)
         h = math.hypot(mx, my) or 1.0
         self.ref_n, self.ref_e = mx / h, my / h  # horizontal field direction in NED
         self.kp, self.ki, self.kp_mag = kp, ki, kp_mag
+        self.learning = learning
         self.q: list[float] | None = None  # body-to-earth (R_EB) quaternion w, x, y, z
         self.bias = [0.0, 0.0, 0.0]
         self.rate = (0.0, 0.0, 0.0)
+        self.age = 0.0  #: s of updates since the reset
+        self.heading_error = 0.0  #: low-passed |sin| of the compass's heading innovation
+        self.mag_seen = False  #: a compass reading has been fused since the reset
 
     def reset(self) -> None:
         self.q = None
         self.bias = [0.0, 0.0, 0.0]
+        self.age = 0.0
+        self.heading_error = 0.0
+        self.mag_seen = False
 
     def _init(self, acc: tuple, mag: tuple) -> None:
         """Attitude from one accel (specific force) and mag sample: TRIAD with down = -f."""
@@ -47,8 +89,11 @@ class Mahony:
         self.q = [w, x, y, z]
 
     def update(self, acc: tuple, gyro: tuple, mag: tuple, dt: float) -> None:
-        if self.q is None:
+        if self.q is None or (not self.mag_seen and any(mag)):  # the first compass reading: yaw alignment
             self._init(acc, mag)
+        if self.learning is not None:
+            self.kp, self.ki, self.kp_mag = self.learning.gains(self.age)
+        self.age += dt
         w, x, y, z = self.q
         # earth down and the field direction predicted in body (rows of R_BE = columns of R_EB)
         r11, r12, r13 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
@@ -63,11 +108,13 @@ class Mahony:
             ex, ey, ez = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
         mx, my, mz = mag
         if mx or my or mz:  # heading: the measured field's horizontal direction in earth vs the reference
+            self.mag_seen = True
             hn = r11 * mx + r12 * my + r13 * mz
             he = r21 * mx + r22 * my + r23 * mz
             hh = math.hypot(hn, he)
             if hh > 1e-9:
                 err = (hn * self.ref_e - he * self.ref_n) / hh  # sin of the heading error about earth z
+                self.heading_error += (abs(err) - self.heading_error) * min(dt, 1.0)
                 k = self.kp_mag / self.kp
                 ex, ey, ez = ex + k * err * r31, ey + k * err * r32, ez + k * err * r33
         b = self.bias

@@ -10,8 +10,9 @@ offset and drift.
 
 Known simplifications: HIGHRES_IMU carries the mag in gauss as the MAVLink spec says, unless the
 truth's [fc] highres_mag_bug asks for the ArduPilot snapshot's microgauss; there is no SCALED_IMU3;
-the compass reads from the first sample (the real one reads 0 for a few seconds); PX4 streams nothing
-until asked, like ArduPilot (a real PX4 has default rates).
+PX4 streams nothing until asked, like ArduPilot (a real PX4 has default rates). ArduPilot's compass is read
+at 10 Hz (the mean of the samples since the last read) and repeated in the faster streams, and reads 0
+for the first seconds after boot (sensors.CompassRead); PX4's is sent with every sample.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from mavcal.sim.firmware import Firmware  # noqa: E402
 from mavcal.sim.gyro_cal import BootGyroCal  # noqa: E402
 from mavcal.sim.link import UdpLink  # noqa: E402
 from mavcal.sim.rig_emulator import RigEmulator  # noqa: E402
-from mavcal.sim.sensors import CompassModel, ImuModel, LowPass, PlateSampler  # noqa: E402
+from mavcal.sim.sensors import CompassModel, CompassRead, ImuModel, LowPass, PlateSampler  # noqa: E402
 from mavcal.sim.truth import Truth  # noqa: E402
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
@@ -45,12 +46,16 @@ MSG_IDS = {
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
     "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     "SYSTEM_TIME": mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+    "EKF_STATUS_REPORT": mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 }
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
 RAW_SENSORS_STREAM = ("RAW_IMU", "SCALED_IMU2")  # STREAM_RAW_SENSORS (SCALED_IMU3 absent: two IMUs)
 EXTRA1_STREAM = ("ATTITUDE",)
 PARAMS_PER_TICK = 40
 AHRS_HZ = 100.0  #: the attitude estimator's rate
+#: EKF_STATUS_REPORT flags: before the estimator has a compass reading, and once it has (as ArduCopter
+#: SITL at rest: attitude, horizontal/vertical velocity, absolute height, constant position mode)
+EKF_UNINITIALIZED, EKF_ALIGNED = 0x400, 0xA7
 
 
 def i16(v: float) -> int:
@@ -77,7 +82,9 @@ class Autopilot:
         self.dt = 1.0 / truth.fc.loop_hz
         self.imus = [ImuModel(imu, truth.earth.gravity, truth.fc.loop_hz, rng) for imu in truth.imu]
         self.compasses = [CompassModel(c, truth.earth.field_ned, rng) for c in truth.compass]
-        self.ahrs = Mahony(truth.earth.field_ned)
+        hz = firmware.compass_hz
+        self.compass_reads = [CompassRead(hz, truth.fc.compass_start) for _ in truth.compass] if hz else []
+        self.ahrs = Mahony(truth.earth.field_ned, learning=firmware.learning)
         self.ahrs_every = max(int(round(truth.fc.loop_hz / AHRS_HZ)), 1)  # samples per estimator step
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.rx = mavlink.MAVLink(None)
@@ -97,6 +104,8 @@ class Autopilot:
         self.t_boot = t_boot
         self.t_up = t_boot + self.truth.fc.boot_delay
         self.up = False
+        self.fw.registered = False
+        self.t_registered = self.t_up + self.truth.fc.sensors_start
         self.streams: dict[str, Stream] = {}
         self.param_queue.clear()
         self.fw.on_boot()
@@ -107,6 +116,8 @@ class Autopilot:
         self.lpf_acc = [LowPass(acc_cut if ap else imu.lpf_hz, rate) for imu in self.truth.imu]
         self.lpf_gyr = [LowPass(gyr_cut if ap else imu.lpf_hz, rate) for imu in self.truth.imu]
         self.ahrs.reset()
+        for read in self.compass_reads:
+            read.reset(t_boot)
         self.delta_angle = [0.0, 0.0, 0.0]  # gyro integrated since the last estimator step
         self.ahrs_count = 0
         self.gyro_cal = None
@@ -158,6 +169,8 @@ class Autopilot:
         mag_raw = [c.sample(r_be, ring) for c in self.compasses]
         mag = [self.fw.correct_mag(i, m) for i, m in enumerate(mag_raw)]
         mag_scaled = [self.fw.scaled_imu_mag(i, r, m) for i, (r, m) in enumerate(zip(mag_raw, mag, strict=True))]
+        if self.compass_reads:
+            mag, mag_scaled = self._read_compasses(ts, mag, mag_scaled)
         if self.gyro_cal is not None and self.gyro_cal.result is not None:
             self._finish_gyro_cal(ts[-1])
         batch = {
@@ -177,6 +190,8 @@ class Autopilot:
                 self.next_heartbeat = t
                 version = ".".join(str(v) for v in self.truth.fc.version(self.fw.default_firmware))
                 self._text(t, 6, f"{self.fw.vehicle_name} V{version} (mavcal sim)")
+            if not self.fw.registered and t >= self.t_registered:
+                self.fw.registered = True
             self._ahrs_sample(a0[j], g0[j], m0[j])
             self.latest = (batch, j, t)
             if t >= self.next_heartbeat:
@@ -188,6 +203,16 @@ class Autopilot:
                     if s.next_due < t:
                         s.next_due = t + s.interval
                     self._send(t, self._message(s.name, t))
+
+    def _read_compasses(self, ts: np.ndarray, mag: list, mag_scaled: list) -> tuple[list, list]:
+        """What the streams carry: each compass's latest read (samples before a reboot's power-on are lost)."""
+        on = ts >= self.t_boot
+        held = []
+        for read, m, s in zip(self.compass_reads, mag, mag_scaled, strict=True):
+            both = np.zeros((len(ts), 6))
+            both[on] = read(ts[on], np.hstack([m, s])[on])
+            held.append(both)
+        return [h[:, :3] for h in held], [h[:, 3:] for h in held]
 
     def _ahrs_sample(self, acc: list[float], gyro: list[float], mag: list[float]) -> None:
         """Feed the estimator at AHRS_HZ with the gyro averaged over its step (EKF3 runs at 100 Hz on
@@ -270,6 +295,9 @@ class Autopilot:
             return mavlink.MAVLink_attitude_message(ms, *self.ahrs.euler(), *self.ahrs.rate)
         if name == "ATTITUDE_QUATERNION":
             return mavlink.MAVLink_attitude_quaternion_message(ms, *self.ahrs.q, *self.ahrs.rate, [0.0] * 4)
+        if name == "EKF_STATUS_REPORT":
+            flags = EKF_ALIGNED if self.ahrs.mag_seen else EKF_UNINITIALIZED
+            return mavlink.MAVLink_ekf_status_report_message(flags, 0.0, 0.0, 0.0, self.ahrs.heading_error / 0.5, 0.0)
         if name == "SYSTEM_TIME":
             return mavlink.MAVLink_system_time_message(int(self.unix0 * 1e6 + t * 1e6), ms)
         return None

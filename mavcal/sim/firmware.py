@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavcal.sim.attitude import Learning
 from mavcal.sim.parameters import INT8, INT16, INT32, REAL32, ParamDef, ParamStore, clamp_int
 from mavcal.sim.rotations import euler_matrix, rotation_matrix
 from mavcal.sim.truth import Truth
@@ -49,9 +50,14 @@ class Firmware:
     default_firmware = ""
     #: messages this flavour can stream (RAW_IMU only exists on ArduPilot)
     streamable: frozenset[str] = frozenset()
+    #: how often the firmware reads its compass, Hz (None: with every IMU sample)
+    compass_hz: float | None = None
+    #: how the onboard estimator's gains shrink after boot (None: constant gains)
+    learning: Learning | None = None
 
     def __init__(self, truth: Truth, state_dir: Path | None) -> None:
         self.truth = truth
+        self.registered = True  #: the sensors have registered (the autopilot clears it while it boots)
         path = None if state_dir is None else state_dir / f"params-{self.flavour}.json"
         self.params = ParamStore(self.param_defs(truth), path)
         self.on_boot()
@@ -102,8 +108,11 @@ class ArduPilot(Firmware):
     )
     vehicle_name = "ArduCopter"
     default_firmware = "4.6.2"
+    compass_hz = 10.0  # update_batt_compass in ArduCopter's scheduler table
+    learning = Learning()  # EKF3: tens of seconds to re-converge after new calibration values
     streamable = frozenset(
         {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
+        | {"EKF_STATUS_REPORT"}
     )
     #: vector parameters: setting one element echoes X, Y and Z (AP_Param::send_parameter)
     VECTORS = (
@@ -218,7 +227,13 @@ class ArduPilot(Firmware):
 
     # wire encoding: C-cast floats, the type code says how to read them
     def wire_value(self, name: str) -> tuple[float, int]:
+        if not self.registered and name in self._registration_ids():  # the IMU has not registered yet
+            return 0.0, self.params.definition(name).type
         return float(self.params[name]), self.params.definition(name).type
+
+    def _registration_ids(self) -> set[str]:
+        """INS_ACCn_ID / INS_GYRn_ID: written when the IMU registers at the end of boot (SITL reads 0 before)."""
+        return {self.imu_names(i)[k] for i in range(len(self.truth.imu)) for k in ("acc_id", "gyr_id")}
 
     def handle_set(self, name: str, raw4: bytes, ptype: int) -> list[str] | None:
         if name not in self.params:

@@ -172,3 +172,42 @@ class LowPass:
                 d1[axis] = d0
             out.append(y)
         return np.array(out)
+
+
+class CompassRead:
+    """The firmware's compass read: every ``1/rate_hz`` s the driver publishes the mean of the samples that
+    came in since its last read, and everything sent in between carries that reading (ArduPilot reads at
+    10 Hz in update_batt_compass and its 100 Hz IMU messages repeat it). Zero until the first read after
+    ``start_s`` of boot, as the real compass fields read 0 for the first seconds."""
+
+    def __init__(self, rate_hz: float, start_s: float) -> None:
+        self.period = 1.0 / rate_hz
+        self.start_s = start_s
+        self.reset(0.0)
+
+    def reset(self, t_boot: float) -> None:
+        self.next_read = t_boot + max(self.start_s, self.period)
+        self.total = np.zeros(0)
+        self.count = 0
+        self.published: np.ndarray | None = None
+
+    def __call__(self, ts: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The reading each sample time ``ts`` carries, for the batch of fresh samples ``x`` (N, k)."""
+        out = np.zeros_like(x)
+        if self.total.shape != x.shape[1:]:
+            self.total = np.zeros(x.shape[1:])
+        start = 0
+        while start < len(ts):
+            reads = np.flatnonzero(ts[start:] >= self.next_read)
+            stop = start + int(reads[0]) + 1 if reads.size else len(ts)
+            self.total = self.total + x[start:stop].sum(axis=0)
+            self.count += stop - start
+            if self.published is not None:
+                out[start:stop] = self.published
+            if reads.size:  # the read: the sample at ``stop - 1`` already carries it
+                self.published = self.total / self.count
+                out[stop - 1] = self.published
+                self.total, self.count = np.zeros(x.shape[1:]), 0
+                self.next_read += self.period * max(1.0, np.floor((ts[stop - 1] - self.next_read) / self.period) + 1)
+            start = stop
+        return out

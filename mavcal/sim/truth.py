@@ -54,6 +54,8 @@ product_id = 140
 loop_hz = 400.0               # the firmware's IMU sample/loop rate
 boot_delay = 1.0              # s from power-on to the first HEARTBEAT
 reboot_time = 5.0             # s the link stays quiet after MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+compass_start = 3.0           # ArduPilot: s after boot before the first compass reading (zeros until then)
+sensors_start = 1.5           # ArduPilot: s after the first HEARTBEAT until the IMU registers (INS_ACC_ID 0 before)
 highres_mag_bug = false       # ArduPilot only: HIGHRES_IMU mag in microgauss, as the 4.7-dev snapshot of
                               # autopilot_facts.md sent it (fixed upstream by PR #32286)
 ```
@@ -220,6 +222,8 @@ class Fc:
     loop_hz: float = 400.0
     boot_delay: float = 1.0
     reboot_time: float = 5.0
+    compass_start: float = 3.0  #: s after boot before the first compass reading (zeros until then)
+    sensors_start: float = 1.5  #: s after the first HEARTBEAT until the IMU registers (its ids read 0 before)
     highres_mag_bug: bool = False
 
     def __post_init__(self) -> None:
@@ -239,6 +243,8 @@ class Fc:
         self.loop_hz = float(self.loop_hz)
         self.boot_delay = _nonneg(self.boot_delay, "fc.boot_delay")
         self.reboot_time = max(_nonneg(self.reboot_time, "fc.reboot_time"), self.boot_delay)
+        self.compass_start = _nonneg(self.compass_start, "fc.compass_start")
+        self.sensors_start = _nonneg(self.sensors_start, "fc.sensors_start")
 
     @property
     def uid_int(self) -> int:

@@ -17,7 +17,7 @@ from simbench import run_bench
 
 from mavcal.conventions.frames import G0, r_be
 from mavcal.sim.truth import Compass, Imu, Truth
-from sim.fc_client import RigDriver, collect, connect, drain, mavlink, param_read, set_rate, write_truth
+from sim.fc_client import RigDriver, collect, connect, drain, mavlink, param_read, set_rate, wait_for, write_truth
 
 ACCEL_M = [[1.02, 0.01, -0.015], [-0.012, 0.985, 0.02], [0.018, -0.01, 1.01]]
 ACCEL_O = [0.3, -0.25, 0.4]
@@ -70,6 +70,8 @@ def bench(tmp_path_factory):
         conn = connect(b)
         assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
         assert set_rate(conn, mavlink.MAVLINK_MSG_ID_SCALED_IMU2, 50) == mavlink.MAV_RESULT_ACCEPTED
+        # ArduPilot's compass fields read 0 for the first seconds after boot, as on SITL
+        assert wait_for(conn, "RAW_IMU", lambda m: m.xmag or m.ymag or m.zmag, timeout=10.0) is not None
         rig = RigDriver(b.serial)
         yield truth, conn, rig
         rig.close()
