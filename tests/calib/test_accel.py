@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.accel import fit_accel_hybrid, fit_accel_offset_scale, fit_accel_regression
 from mavcal.conventions.sensor_model import calibration_error
 from mavcal.errors import FitQualityError, InputError
+from tests.calib import synthetic as sy
 from tests.calib.conftest import assert_exact, z_scores
 
 SIGMA = 0.0216  # MPU-6050 class, m/s^2 per sample behind the 20 Hz LPF

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.attitude import check_attitude, score
 from mavcal.calib.ekf import _heading, rotate_to_body
 from mavcal.calib.noise import allan_noise
@@ -18,6 +17,7 @@ from mavcal.conventions.frames import r_be, rotation_be
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
 from mavcal.samples import RigLog
+from tests.calib import synthetic as sy
 
 SIGMA = {"acc": 0.0216, "gyro": 4.9e-4, "mag": 2e-3}
 RATE = 100.0

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.accel import fit_accel_hybrid
 from mavcal.calib.gyro import fit_gyro, fit_gyro_bias
 from mavcal.calib.mag import fit_mag, fit_mag_ellipsoid
 from mavcal.errors import FitQualityError, InputError
+from tests.calib import synthetic as sy
 from tests.calib.conftest import assert_exact, z_scores
 
 GYRO_SIGMA = 4.9e-4  # rad/s per sample (0.005 deg/s/sqrt(Hz) over a 31 Hz bandwidth)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.accel import fit_accel_hybrid
 from mavcal.calib.rig_model import RigGeometry, estimate_geometry
 from mavcal.calib.segments import StaticPose
 from mavcal.conventions.frames import G0
 from mavcal.errors import FitQualityError
+from tests.calib import synthetic as sy
 
 TRUE = np.deg2rad([0.2, -0.15, 0.4, 0.3, -0.25])  # base tilt N/E, pitch zero, pitch and roll axis errors
 

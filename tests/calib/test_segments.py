@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.pipeline import FitPolicy, Recording, fit_recording
 from mavcal.calib.segments import find_motions, find_statics, truncated_gaussian_mean, truncation_corrected
 from mavcal.conventions.frames import specific_force
 from mavcal.conventions.sensor_model import calibration_error
 from mavcal.errors import FitQualityError, InputError
 from mavcal.samples import Series
+from tests.calib import synthetic as sy
 
 POSES = sy.pose_set("faces_edges")
 

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mavcal.calib import synthetic as sy
 from mavcal.calib.timebase import align_rig, lower_envelope
 from mavcal.errors import FitQualityError
 from mavcal.samples import RigLog, Series
+from tests.calib import synthetic as sy
 
 FC_OFFSET, FC_DRIFT = 12.5, 40e-6  #: FC clock = offset + (1 + drift) * true time
 SERVO_OFFSET = 3.0  #: servo clock = true time - offset
