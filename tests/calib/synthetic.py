@@ -1,6 +1,6 @@
 """Known-answer data for the math: sensor truths, pose sets, and the readings they produce.
 
-Pure functions (numpy only), used by tests/calib and bench/accuracy.py to check the fits against a
+Pure functions (numpy only), used by tests/calib to check the fits against a
 truth that is known exactly. Truth follows DESIGN.md §3: y_raw = M @ x_true + o + noise. Encoder
 errors model the rig (zero offset and once-per-turn nonlinearity per joint, 4096-step quantisation):
 the servo holds its *reading* at the commanded angle, so the true joint is the reading minus the error.
