@@ -15,9 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from mavcal.sim.plate import joint_axis
 from mavcal.sim.rig_emulator import RigEmulator
 from mavcal.sim.truth import Compass, Imu
 from mavcal.sim.xl330 import STEPS_PER_REV
@@ -29,15 +27,14 @@ class PlateSampler:
     """The plate's exact truth at every firmware sample, for a whole batch at once.
 
     Plate.state() builds three scipy Rotations per call (about a millisecond), too slow for 400 Hz at
-    a speed-up; this takes the same horn angles from the servos and runs the gimbal kinematics of
-    mavcal.sim.plate vectorised over the batch. tests/sim/test_sensors.py holds it to Plate.state().
+    a speed-up; this takes the same horn angles from the servos and calls Plate.pose once for the whole
+    batch (or once per pose while the plate stands still). tests/sim/test_sensors.py holds it to Plate.state().
     """
 
     def __init__(self, rig: RigEmulator) -> None:
         self.joints = rig.truth.joints  # (roll, pitch, yaw), as rig.servos
         self.servos = rig.servos
         self.plate = rig.plate
-        self.axes = [joint_axis(i, j.axis_error_rad) for i, j in enumerate(self.joints)]
         self._still: tuple | None = None  # (joint angles, pose) of the plate standing still
 
     def __call__(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,7 +43,7 @@ class PlateSampler:
         angles, rates = np.empty((n, 3)), np.empty((n, 3))
         for i, (joint, servo) in enumerate(zip(self.joints, self.servos, strict=True)):
             k = joint.direction * RAD_PER_STEP
-            motion = servo._motion
+            motion = servo.motion
             horn, horn_rate = servo.horn(ts[0])
             if motion.end <= ts[0] and horn_rate == 0.0:  # at rest on its goal for the whole batch
                 angles[:, i] = self.plate.joint_angle(joint, horn)
@@ -67,14 +64,8 @@ class PlateSampler:
         return self._pose(angles, rates)
 
     def _pose(self, angles: np.ndarray, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """mavcal.sim.plate.Plate.pose for a batch of joint angles and rates."""
-        a_roll, a_pitch, a_yaw = self.axes
-        r_yaw = Rotation.from_rotvec(angles[:, 2:3] * a_yaw)
-        r_ring = r_yaw * Rotation.from_rotvec(angles[:, 1:2] * a_pitch)
-        r_eb = r_ring * Rotation.from_rotvec(angles[:, 0:1] * a_roll)
-        omega_e = rates[:, 2:3] * a_yaw + rates[:, 1:2] * r_yaw.apply(a_pitch) + rates[:, 0:1] * r_ring.apply(a_roll)
-        r_be = r_eb.inv().as_matrix()
-        return r_be, np.einsum("nij,nj->ni", r_be, omega_e), r_ring.inv().as_matrix()
+        state = self.plate.pose(angles, rates)  # the gimbal kinematics, vectorised over the batch
+        return state.r_be, state.omega_b, state.ring_r_be
 
 
 class ImuModel:

@@ -342,6 +342,12 @@ class XL330:
         pushing = (vel > 0 and horn <= shaft - half + 1e-9) or (vel < 0 and horn >= shaft + half - 1e-9)
         return horn, vel * gain if pushing else 0.0
 
+    @property
+    def motion(self) -> Motion:
+        """The trajectory in force (immutable: a new goal replaces it rather than changing it)."""
+        with self._lock:
+            return self._motion
+
     def horn(self, t: float) -> tuple[float, float]:
         """True horn angle (steps, continuous) and rate (steps/s): what the next ring really does."""
         with self._lock:
