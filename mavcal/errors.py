@@ -58,3 +58,12 @@ class UserAbort(MavcalError):
     """Ctrl-C: the rig was stopped safely and the vehicle restored."""
 
     exit_code = 130
+
+
+def brief(value: object, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error names the bad input without echoing all of it."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = len(value) if isinstance(value, str | bytes | list | dict) else len(text)
+    return f"{text[:limit]}... ({size} long)"

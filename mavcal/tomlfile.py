@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 
 REQUIRED: Any = object()
 
@@ -23,13 +23,15 @@ def load(path: str | Path, what: str) -> dict[str, Any]:
     """The parsed file; InputError "<what> <path>: cannot read (...)" or "...: not valid TOML: ... line N"."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise InputError(f"{what} {path}: cannot read ({exc.strerror})") from exc
     except UnicodeDecodeError as exc:
         raise InputError(f"{what} {path}: not a text file") from exc
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{what} {path}: not valid TOML: {exc}") from exc
+    except (RecursionError, ValueError) as exc:  # arrays nested too deep, an integer of thousands of digits
+        raise InputError(f"{what} {path}: not valid TOML ({type(exc).__name__})") from exc
 
 
 class Table:
@@ -37,7 +39,7 @@ class Table:
 
     def __init__(self, data: Any, source: str, path: str = "") -> None:
         if not isinstance(data, dict):
-            raise InputError(f"{source}: {path or 'the file'} must be a table, got {data!r}")
+            raise InputError(f"{source}: {path or 'the file'} must be a table, got {brief(data)}")
         self.data, self.source, self.path = data, source, path
 
     def name(self, key: str) -> str:
@@ -59,7 +61,7 @@ class Table:
         """A sub-table (an empty one when absent)."""
         value = self.data.get(key, {})
         if not isinstance(value, dict):
-            raise self.fail(f"[{self.name(key)}] must be a table, got {value!r}")
+            raise self.fail(f"[{self.name(key)}] must be a table, got {brief(value)}")
         return Table(value, self.source, self.name(key))
 
     def array(self, key: str, *, required: bool = True) -> list[Table]:
@@ -92,15 +94,15 @@ class Table:
         value = self.data[key]
         ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value, ok = float(value), True
+            value, ok = (float(value), True) if abs(value) < 2**1000 else (math.inf, True)
         if not ok:
-            raise self.fail(f"{self.name(key)} = {value!r} must be {kind.__name__}")
+            raise self.fail(f"{self.name(key)} = {brief(value)} must be {kind.__name__}")
         if isinstance(value, float) and not math.isfinite(value):
-            raise self.fail(f"{self.name(key)} = {value!r} must be a finite number")
+            raise self.fail(f"{self.name(key)} = {brief(value)} must be a finite number")
         if isinstance(value, str) and not value.strip():
             raise self.fail(f"{self.name(key)} must not be empty")
         if choices is not None and value not in choices:
-            raise self.fail(f"{self.name(key)} = {value!r} must be one of {', '.join(map(str, choices))}")
+            raise self.fail(f"{self.name(key)} = {brief(value)} must be one of {', '.join(map(str, choices))}")
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise self.fail(f"{self.name(key)} = {value!r} is outside [{lo}, {hi}]")
+            raise self.fail(f"{self.name(key)} = {brief(value)} is outside [{lo}, {hi}]")
         return value

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from mavcal import __version__
@@ -36,8 +37,31 @@ def main(argv: list[str] | None = None) -> int:
         print("mavcal: interrupted", file=sys.stderr)
         return UserAbort.exit_code
     except MavcalError as exc:
-        print(f"mavcal: {exc}", file=sys.stderr)
+        print(f"mavcal: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
+    except Exception as exc:  # noqa: BLE001 - the one boundary: a bug is one line and a log, never a traceback
+        log = _write_traceback(argv)
+        what = f"{type(exc).__name__}: {one_line(str(exc))}"
+        print(f"mavcal: internal error ({what}); traceback in {log}", file=sys.stderr)
+        return 1
+
+
+def one_line(text: str, limit: int = 500) -> str:
+    """A message on one line, cut to ``limit`` characters."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _write_traceback(argv: list[str] | None) -> str:
+    """The current exception's traceback, with the command line, in a new temp file; its path."""
+    import tempfile
+    import traceback
+
+    fd, path = tempfile.mkstemp(prefix="mavcal-crash-", suffix=".log")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(f"mavcal {__version__}: {' '.join(sys.argv if argv is None else ['mavcal', *argv])}\n")
+        traceback.print_exc(file=fh)
+    return path
 
 
 if __name__ == "__main__":

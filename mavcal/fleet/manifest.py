@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from mavcal import tomlfile
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 from mavcal.service import options
 
 MOUNT_MODES = ("detect", "prompt")
@@ -100,7 +100,7 @@ class Manifest:
         for rig in self.rigs:
             if rig.name == name:
                 return rig
-        raise InputError(f"{self.path}: no rig named {name!r}")
+        raise InputError(f"{self.path}: no rig named {brief(name)}")
 
 
 def load_manifest(path: str | Path) -> Manifest:
@@ -121,7 +121,7 @@ def parse_manifest(data: dict[str, Any], path: Path) -> Manifest:
     names = {r.name for r in rigs}
     for i, vehicle in enumerate(vehicles):
         if vehicle.rig is not None and vehicle.rig not in names:
-            raise InputError(f"{path}: vehicles[{i}].rig: no rig named {vehicle.rig!r}")
+            raise InputError(f"{path}: vehicles[{i}].rig: no rig named {brief(vehicle.rig)}")
     return Manifest(path=path, batch=batch, rigs=rigs, vehicles=vehicles)
 
 
@@ -184,5 +184,5 @@ def _unique(values: list[Any], where: str) -> None:
     seen: set[Any] = set()
     for value in values:
         if value in seen:
-            raise InputError(f"{where}: {value!r} appears twice")
+            raise InputError(f"{where}: {brief(value)} appears twice")
         seen.add(value)

@@ -15,13 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 from mavcal.params.values import INT_TYPES, REAL32, REAL64, Params, canonical
 
 __all__ = ["FORMATS", "Change", "ParamFile", "canonical", "diff", "dumps", "format_value", "loads", "read", "write"]
 
 FORMATS = ("mission_planner", "mavproxy", "qgc", "json")
 SUFFIX = {".param": "mission_planner", ".parm": "mavproxy", ".params": "qgc", ".json": "json"}
+FLOAT32_MAX = float(np.finfo(np.float32).max)  #: a MAVLink parameter value is a float32 on the wire
+DIGITS = re.compile(r"[0-9]{1,9}")  #: ASCII digits only (str.isdigit takes '²')
 NAME = re.compile(r"[A-Za-z0-9_]{1,16}")
 
 
@@ -95,20 +97,21 @@ class _Lines:
 
     def add(self, lineno: int, name: str, text: str, ptype: int | None = None) -> None:
         if not NAME.fullmatch(name):
-            raise self.fail(lineno, f"{name!r} is not a parameter name (A-Z, 0-9, _; at most 16 characters)")
+            raise self.fail(lineno, f"{brief(name)} is not a parameter name (A-Z, 0-9, _; at most 16 characters)")
         try:
             value = float(int(text, 16)) if text.lower().startswith(("0x", "-0x")) else float(text)
-        except ValueError:
-            raise self.fail(lineno, f"value {text!r} of {name} is not a number") from None
-        if not math.isfinite(value):
-            raise self.fail(lineno, f"value {text!r} of {name} is not finite")
+        except (ValueError, OverflowError):
+            raise self.fail(lineno, f"value {brief(text)} of {name} is not a number") from None
+        if not math.isfinite(value) or (ptype != REAL64 and abs(value) > FLOAT32_MAX):
+            raise self.fail(lineno, f"value {brief(text)} of {name} is not finite (or beyond float32's range)")
         if ptype is not None:
             if ptype not in INT_TYPES and ptype not in (REAL32, REAL64):
                 raise self.fail(lineno, f"type {ptype} of {name} is not a MAV_PARAM_TYPE")
             if ptype in INT_TYPES:
                 lo, hi = INT_TYPES[ptype]
                 if not value.is_integer() or not lo <= value <= hi:
-                    raise self.fail(lineno, f"value {text} of {name} does not fit its integer type {ptype}")
+                    shown = text if len(text) <= 60 else brief(text)
+                    raise self.fail(lineno, f"value {shown} of {name} does not fit its integer type {ptype}")
             self.types[name] = ptype
         if name in self.values and self.values[name] != canonical(value, ptype):
             raise self.fail(lineno, f"{name} is given twice with different values")
@@ -128,7 +131,8 @@ def loads(text: str, fmt: str, source: str = "<text>") -> ParamFile:
         for lineno, line in _data_lines(text):
             tokens = re.split(r"[\s,]+", line)
             if len(tokens) != 2:
-                raise lines.fail(lineno, f"expected NAME{',' if fmt == 'mission_planner' else ' '}VALUE, got {line!r}")
+                sep = "," if fmt == "mission_planner" else " "
+                raise lines.fail(lineno, f"expected NAME{sep}VALUE, got {brief(line)}")
             lines.add(lineno, *tokens)
     elif fmt == "qgc":
         for lineno, line in _data_lines(text):
@@ -137,7 +141,7 @@ def loads(text: str, fmt: str, source: str = "<text>") -> ParamFile:
                 raise lines.fail(
                     lineno, f"expected 5 tab-separated fields (vehicle, component, name, value, type), got {len(cells)}"
                 )
-            if not (cells[0].isdigit() and cells[1].isdigit() and cells[4].isdigit()):
+            if not all(DIGITS.fullmatch(cells[i]) for i in (0, 1, 4)):
                 raise lines.fail(lineno, "vehicle id, component id and type must be integers")
             lines.add(lineno, cells[2], cells[3], int(cells[4]))
     elif fmt == "json":
@@ -152,6 +156,8 @@ def _load_json(text: str, lines: _Lines) -> None:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise lines.fail(exc.lineno, f"not JSON: {exc.msg}") from None
+    except (RecursionError, ValueError) as exc:  # nesting too deep, an integer of thousands of digits
+        raise lines.fail(1, f"not JSON ({type(exc).__name__})") from None
     if isinstance(doc, dict) and "params" not in doc:
         doc = {"params": doc}  # a flat {NAME: value} object
     if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
@@ -173,7 +179,7 @@ def read(path: str | Path, fmt: str | None = None) -> ParamFile:
     path = Path(path)
     fmt = format_of(path, fmt)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"cannot read parameter file {path}: {exc.strerror}") from None
     except UnicodeDecodeError:

@@ -38,7 +38,7 @@ import numpy as np
 import tomli_w
 
 from mavcal import tomlfile
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 from mavcal.rig.config import AXES, RigConfig
 from mavcal.rig.driver import DPS2_PER_ACCELERATION_UNIT, DPS_PER_VELOCITY_UNIT, acceleration_units, velocity_units
 from mavcal.rig.kinematics import near_gimbal_lock
@@ -86,21 +86,21 @@ def _check_segment(i: int, seg: Segment) -> None:
 
     if isinstance(seg, StaticPose):
         if not _is_pose(seg.euler):
-            raise bad(f"euler {seg.euler!r} must be three finite angles")
+            raise bad(f"euler {brief(seg.euler)} must be three finite angles")
         if not isinstance(seg.samples, int) or isinstance(seg.samples, bool) or seg.samples < 1:
-            raise bad(f"samples = {seg.samples!r} must be a positive integer")
+            raise bad(f"samples = {brief(seg.samples)} must be a positive integer")
     elif isinstance(seg, Rotation):
         if seg.axis not in AXES:
-            raise bad(f"axis {seg.axis!r} must be one of {', '.join(AXES)}")
+            raise bad(f"axis {brief(seg.axis)} must be one of {', '.join(AXES)}")
         if not 0 < seg.rate_dps <= MAX_RATE_DPS:
-            raise bad(f"rate_dps = {seg.rate_dps!r} must be in (0, {MAX_RATE_DPS:g}]")
+            raise bad(f"rate_dps = {brief(seg.rate_dps)} must be in (0, {MAX_RATE_DPS:g}]")
         if not np.isfinite(seg.angle_deg) or seg.angle_deg == 0:
-            raise bad(f"angle_deg = {seg.angle_deg!r} must be a non-zero number")
+            raise bad(f"angle_deg = {brief(seg.angle_deg)} must be a non-zero number")
     elif isinstance(seg, Sweep):
         if len(seg.poses) < 2 or not all(_is_pose(p) for p in seg.poses):
             raise bad("poses must be two or more triples of finite angles")
         if not 0 < seg.rate_dps <= MAX_RATE_DPS:
-            raise bad(f"rate_dps = {seg.rate_dps!r} must be in (0, {MAX_RATE_DPS:g}]")
+            raise bad(f"rate_dps = {brief(seg.rate_dps)} must be in (0, {MAX_RATE_DPS:g}]")
     else:
         raise bad("unknown segment type")
 
@@ -162,7 +162,7 @@ def rig_time(plan: Plan, config: RigConfig, imu_rate_hz: float) -> float:
     profile velocity and acceleration, as the servos do.
     """
     if imu_rate_hz <= 0:
-        raise InputError(f"imu_rate_hz = {imu_rate_hz!r} must be positive")
+        raise InputError(f"imu_rate_hz = {brief(imu_rate_hz)} must be positive")
     v = servo_velocity(config.profile_velocity_dps)
     a = servo_acceleration(config.profile_acceleration_dps2)
     total = 0.0
@@ -246,7 +246,8 @@ def resolve(name_or_path: str) -> Plan:
         return NAMED_PLANS[name_or_path]()
     path = Path(name_or_path)
     if not path.exists():
-        raise InputError(f"no plan named {name_or_path!r} (named plans: {', '.join(NAMED_PLANS)}) and no such file")
+        named = ", ".join(NAMED_PLANS)
+        raise InputError(f"no plan named {brief(name_or_path)} (named plans: {named}) and no such file")
     return load(path)
 
 
@@ -272,8 +273,8 @@ def _segment(i: int, t: dict, source: str) -> Segment:
         "sweep": {"poses_deg", "rate_dps"},
     }
     kind = t.get("type") if isinstance(t, dict) else None
-    if kind not in kinds:
-        raise InputError(f"plan segment {i}: type = {kind!r} must be one of {', '.join(kinds)}")
+    if not isinstance(kind, str) or kind not in kinds:
+        raise InputError(f"plan segment {i}: type = {brief(kind)} must be one of {', '.join(kinds)}")
     keys = set(t) - {"type"}
     if keys != kinds[kind]:
         missing, extra = sorted(kinds[kind] - keys), sorted(keys - kinds[kind])
@@ -286,19 +287,19 @@ def _segment(i: int, t: dict, source: str) -> Segment:
         if kind == "rotation":
             return Rotation(t["axis"], _number(t["rate_dps"]), _number(t["angle_deg"]))
         return Sweep(tuple(_pose(p) for p in t["poses_deg"]), _number(t["rate_dps"]))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"plan segment {i} ({kind}): {exc}") from exc
 
 
 def _number(x) -> float:
     if isinstance(x, bool) or not isinstance(x, int | float):
-        raise TypeError(f"{x!r} is not a number")
+        raise TypeError(f"{brief(x)} is not a number")
     return float(x)
 
 
 def _pose(p) -> tuple[float, float, float]:
     if not isinstance(p, list) or len(p) != 3:
-        raise ValueError(f"{p!r} is not a [roll, pitch, yaw] triple in degrees")
+        raise ValueError(f"{brief(p)} is not a [roll, pitch, yaw] triple in degrees")
     return _deg(*(_number(x) for x in p))
 
 

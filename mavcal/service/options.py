@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from mavcal.conventions.constants import G0
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 from mavcal.params import AUTOPILOT_NAMES
 
 SURFACES = ("cli", "api", "batch", "vehicle")
@@ -41,7 +41,7 @@ class Spec:
         if value is None:
             return None
         if self.choices is not None and value not in self.choices:
-            return f"{label}: expected one of {', '.join(self.choices)}, got {value!r}"
+            return f"{label}: expected one of {', '.join(self.choices)}, got {brief(value)}"
         for bound, ok, words in ((self.gt, lambda b: value > b, "above"), (self.ge, lambda b: value >= b, "at least")):
             if bound is not None and not ok(bound):
                 return f"{label}: must be {words} {bound:g}, got {value}"

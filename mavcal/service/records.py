@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mavcal.conventions.jsonable import jsonable
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 from mavcal.service.bundle import read_json
 
 #: calibration.json's schema version (1: the unversioned file of mavcal <= 0.1).
@@ -25,7 +25,7 @@ FORMAT_VERSION = 2
 def _check_version(data: dict, what: str) -> None:
     version = data.get("format_version", 1)
     if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
-        raise InputError(f"{what}: format_version {version!r} is not one this mavcal reads (1..{FORMAT_VERSION})")
+        raise InputError(f"{what}: format_version {brief(version)} is not one this mavcal reads (1..{FORMAT_VERSION})")
 
 
 def _split(data: dict, cls) -> tuple[dict, dict]:

@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mavcal.service.bundle import read_json
+from mavcal.errors import InputError
+from mavcal.service.bundle import read_table
 from mavcal.service.records import CalibrationRecord
+from mavcal.tomlfile import Table
 
 
 def _png(fig) -> str:
@@ -114,42 +116,64 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+def _maneuvers(path: Path) -> list[tuple[str, list[tuple[str, str, str]]]]:
+    """verification.json's maneuvers: per name the (source, RMS, max) rows, numbers checked."""
+    if not path.exists():
+        return []
+    out = []
+    for m in read_table(path).array("maneuvers", required=False):
+        rows = []
+        for label in ("ekf_before", "ekf_after", "ekf_full_fit", "autopilot_before", "autopilot_after"):
+            if m.data.get(label):
+                e = m.table(label)
+                rows.append((label, *(_number(e, key) for key in ("rms_deg", "max_deg"))))
+        out.append((m.get("name", str), rows))
+    return out
+
+
+def _number(table: Table, key: str) -> str:
+    """A statistic as text; "n/a" where the writer stored NaN as null."""
+    return "n/a" if table.data.get(key, 0) is None else f"{table.get(key, float):.3f}"
+
+
+def _plot_data(path: Path) -> dict[str, np.ndarray]:
+    """plot_data.npz's numeric arrays (none when the file is absent or damaged: the plots are a bonus)."""
+    if not path.exists():
+        return {}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: np.asarray(z[k], float) for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - a damaged zip fails in many ways (zipfile, zlib, numpy, OSError)
+        raise InputError(f"{path}: not a readable plot data file ({type(exc).__name__})") from exc
+
+
 def build_report(session: Path) -> Path:
     """Write session/report.html from the bundle and return its path."""
     import matplotlib
 
     matplotlib.use("Agg")
-    manifest = read_json(session / "manifest.json")
+    manifest = read_table(session / "manifest.json").data
     calibration = CalibrationRecord.read(session / "calibration.json")
-    verification = read_json(session / "verification.json") if (session / "verification.json").exists() else {}
-    data: dict[str, np.ndarray] = {}
-    if (session / "plot_data.npz").exists():
-        with np.load(session / "plot_data.npz") as z:
-            data = {k: z[k] for k in z.files}
+    maneuvers = _maneuvers(session / "verification.json")
+    data = _plot_data(session / "plot_data.npz")
     sensor_rows = []
     for name, s in calibration.sensors.items():
         sig = s.sigma_b or [float("nan")] * 3
         sensor_rows.append(
             [name, str(np.round(np.array(s.K), 5).tolist()), str(np.round(s.b, 5)), str(np.round(sig, 6))]
         )
-    maneuvers = verification.get("maneuvers", [])
-    man_rows = []
-    for m in maneuvers:
-        for label in ("ekf_before", "ekf_after", "ekf_full_fit", "autopilot_before", "autopilot_after"):
-            e = m.get(label)
-            if e:
-                man_rows.append([m["name"], label, f"{e['rms_deg']:.3f}", f"{e['max_deg']:.3f}"])
+    man_rows = [[name, label, rms, worst] for name, rows in maneuvers for label, rms, worst in rows]
     sections = (
         _residual_plots(data)
         + _mag_plots(data)
         + _allan_plots(data)
-        + _maneuver_plots(data, [m["name"] for m in maneuvers])
+        + _maneuver_plots(data, [name for name, _ in maneuvers])
     )
     figures = "".join(
         f'<figure><img src="{uri}" alt="{html.escape(title)}"><figcaption>{html.escape(title)}</figcaption></figure>'
         for title, uri in sections
     )
-    ident = manifest.get("identity", {})
+    ident = manifest.get("identity") if isinstance(manifest.get("identity"), dict) else {}
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>mavcal report {html.escape(str(ident.get("uid", "")))}</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}table{{border-collapse:collapse}}

@@ -389,18 +389,23 @@ def calibration_json(fit, flavour: str, phase: Phase) -> CalibrationRecord:
 
 def refit(session: Path) -> Path:
     """`mavcal fit SESSION`: the calibration phase refitted from the bundle's own recordings."""
-    from mavcal.params import files
-    from mavcal.service.bundle import read_json
+    from mavcal.params import AUTOPILOT_NAMES, files
+    from mavcal.service.bundle import read_table
 
-    manifest = read_json(session / "manifest.json")
-    backup = files.read(session / manifest["backup"]).values
-    opts = CalibrateOptions(fc=manifest["fc"], **{k: manifest["options"][k] for k in ("gravity", "field_intensity")})
+    manifest = read_table(session / "manifest.json")
+    backup = files.read(session / Path(manifest.get("backup", str)).name).values
+    options = manifest.table("options")
+    fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
+    opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
+    autopilot = manifest.table("identity").get("autopilot", str, choices=AUTOPILOT_NAMES)
     phase = load_phase(session, "calibration")
     from mavcal.rig import config as rig_config
 
-    rig = rig_config.from_dict(manifest["rig_config"], source=f"{session / 'manifest.json'}: rig_config")
-    fit = fit_phase(raw_recording(phase, manifest["identity"]["autopilot"], backup), opts, rig)
-    calibration = calibration_json(fit, manifest["identity"]["autopilot"], phase)
+    if "rig_config" not in manifest:
+        raise manifest.fail("rig_config: missing")
+    rig = rig_config.from_dict(manifest.table("rig_config").data, source=f"{session / 'manifest.json'}: rig_config")
+    fit = fit_phase(raw_recording(phase, autopilot, backup), opts, rig)
+    calibration = calibration_json(fit, autopilot, phase)
     if (session / "calibration.json").exists():
         old = CalibrationRecord.read(session / "calibration.json")
         calibration.projection, calibration.upload = old.projection, old.upload

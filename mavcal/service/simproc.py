@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavcal.errors import MavcalError
+from mavcal.errors import InputError, MavcalError
 
 
 def free_udp_port() -> int:
@@ -70,6 +70,7 @@ def run_bench(
         workdir = Path(tmp.name)
     cmd = [sys.executable, "-m", "mavcal", "sim", "--mavlink", f"udpout:127.0.0.1:{port}"]
     cmd += ["--flavour", flavour, "--speedup", str(speedup), "--state-dir", str(workdir)]
+    cmd += ["--parent-pid", str(os.getpid())]  # the bench stops when this process dies, even by SIGKILL
     if truth is not None:
         cmd += ["--truth", str(truth)]
     if seed is not None:
@@ -88,7 +89,10 @@ def run_bench(
             line = proc.stdout.readline()
             if not line:
                 proc.wait(timeout=5)
-                raise MavcalError(f"the virtual bench exited early: {''.join(errors).strip()[-2000:]}")
+                said = "".join(errors).strip().splitlines()
+                reason = said[-1] if said else f"exit code {proc.returncode}"
+                kind = InputError if proc.returncode == InputError.exit_code else MavcalError
+                raise kind(f"the virtual bench exited early: {reason}")
             line = line.strip()
             if line == "ready":
                 break

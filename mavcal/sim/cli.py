@@ -32,6 +32,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--write-default-truth", action="store_true", help="print the default truth TOML (for --seed) and exit"
     )
+    p.add_argument(
+        "--parent-pid", type=int, metavar="PID",
+        help="stop when this process (the one that started the bench) is gone, however it died",
+    )  # fmt: skip
     p.set_defaults(func=_sim)
 
 
@@ -51,4 +55,5 @@ def _sim(args: argparse.Namespace) -> int:
         flavour=args.flavour,
         seed=args.seed,
         state_dir=args.state_dir,
+        parent_pid=args.parent_pid,
     )

@@ -76,36 +76,54 @@ from scipy.spatial.transform import Rotation
 
 from mavcal import tomlfile
 from mavcal.conventions.frames import G0, field_ned
-from mavcal.errors import InputError
+from mavcal.errors import InputError, brief
 
 DEFAULT_SEED = 2
 
 _I3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
 
+def _array(value: Any) -> np.ndarray:
+    """The value as a float array, or an empty one when it is no rectangular array of numbers."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return np.empty(0)
+
+
 def _matrix(value: Any, name: str) -> list[list[float]]:
-    a = np.asarray(value, dtype=float)
+    a = _array(value)
     if a.shape != (3, 3) or not np.all(np.isfinite(a)):
-        raise InputError(f"truth: {name} must be a finite 3x3 matrix, got {value!r}")
+        raise InputError(f"truth: {name} must be a finite 3x3 matrix, got {brief(value)}")
     if abs(np.linalg.det(a)) < 1e-6:
         raise InputError(f"truth: {name} is singular")
     return a.tolist()
 
 
 def _vector(value: Any, name: str) -> list[float]:
-    a = np.asarray(value, dtype=float)
+    a = _array(value)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError(f"truth: {name} must be a finite 3-vector, got {value!r}")
+        raise InputError(f"truth: {name} must be a finite 3-vector, got {brief(value)}")
     return a.tolist()
+
+
+def _real(value: Any, name: str) -> float:
+    """A finite number (NaN or inf has no meaning in any truth value)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise InputError(f"truth: {name} must be a number, got {brief(value)}")
+    v = float(value)
+    if not np.isfinite(v):
+        raise InputError(f"truth: {name} must be finite, got {brief(value)}")
+    return v
 
 
 def _nonneg(value: Any, name: str) -> float:
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"truth: {name} must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"truth: {name} must be a number, got {brief(value)}") from None
     if not np.isfinite(v) or v < 0:
-        raise InputError(f"truth: {name} must be finite and >= 0, got {value!r}")
+        raise InputError(f"truth: {name} must be finite and >= 0, got {brief(value)}")
     return v
 
 
@@ -119,8 +137,8 @@ def _build(cls: type, table: Any, where: str) -> Any:
         raise InputError(f"truth: unknown key(s) in [{where}]: {', '.join(unknown)}")
     try:
         return cls(**table)
-    except TypeError as exc:
-        raise InputError(f"truth: [{where}]: {exc}") from None
+    except (TypeError, ValueError, OverflowError) as exc:  # a value that is no number of the field's kind
+        raise InputError(f"truth: [{where}]: {brief(str(exc), 120)}") from None
 
 
 @dataclass
@@ -165,7 +183,7 @@ class Imu:
         self.gyro_o = _vector(self.gyro_o, "imu.gyro_o")
         for name in ("accel_noise_density", "gyro_noise_density", "accel_bias_walk", "gyro_bias_walk", "lpf_hz"):
             setattr(self, name, _nonneg(getattr(self, name), f"imu.{name}"))
-        self.temperature_c = float(self.temperature_c)
+        self.temperature_c = _real(self.temperature_c, "imu.temperature_c")
 
 
 @dataclass
@@ -205,11 +223,12 @@ class Link:
         self.latency = _nonneg(self.latency, "link.latency")
         self.jitter = _nonneg(self.jitter, "link.jitter")
         if self.outage:
-            if len(self.outage) != 2 or float(self.outage[1]) < float(self.outage[0]):
-                raise InputError(f"truth: link.outage must be [t0, t1] with t1 >= t0, got {self.outage!r}")
-            self.outage = [float(self.outage[0]), float(self.outage[1])]
-        self.clock_offset = float(self.clock_offset)
-        self.clock_drift_ppm = float(self.clock_drift_ppm)
+            bounds = [_real(t, "link.outage") for t in self.outage] if isinstance(self.outage, list) else []
+            if len(bounds) != 2 or bounds[1] < bounds[0]:
+                raise InputError(f"truth: link.outage must be [t0, t1] with t1 >= t0, got {brief(self.outage)}")
+            self.outage = bounds
+        self.clock_offset = _real(self.clock_offset, "link.clock_offset")
+        self.clock_drift_ppm = _real(self.clock_drift_ppm, "link.clock_drift_ppm")
 
 
 @dataclass
@@ -231,15 +250,15 @@ class Fc:
         try:
             uid = int(str(self.uid), 0)
         except ValueError:
-            raise InputError(f"truth: fc.uid must be an integer (e.g. a hex string), got {self.uid!r}") from None
+            raise InputError(f"truth: fc.uid must be an integer (e.g. a hex string), got {brief(self.uid)}") from None
         if not 0 <= uid < 2**64:
-            raise InputError(f"truth: fc.uid must fit in 64 bits, got {self.uid!r}")
+            raise InputError(f"truth: fc.uid must fit in 64 bits, got {brief(self.uid)}")
         self.uid = f"0x{uid:016x}"
         parts = str(self.firmware).split(".")
         if self.firmware and (len(parts) != 3 or not all(p.isdigit() and int(p) < 256 for p in parts)):
-            raise InputError(f"truth: fc.firmware must be major.minor.patch, got {self.firmware!r}")
-        if not 50 <= float(self.loop_hz) <= 2000:
-            raise InputError(f"truth: fc.loop_hz must be within 50..2000, got {self.loop_hz!r}")
+            raise InputError(f"truth: fc.firmware must be major.minor.patch, got {brief(self.firmware)}")
+        if not 50 <= _real(self.loop_hz, "fc.loop_hz") <= 2000:
+            raise InputError(f"truth: fc.loop_hz must be within 50..2000, got {brief(self.loop_hz)}")
         self.loop_hz = float(self.loop_hz)
         self.boot_delay = _nonneg(self.boot_delay, "fc.boot_delay")
         self.reboot_time = max(_nonneg(self.reboot_time, "fc.reboot_time"), self.boot_delay)

@@ -7,9 +7,11 @@ tick it runs the firmware up to the clock's now and sends everything due in one 
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,32 @@ HOST_TICK = 0.01
 
 
 def load_truth(path: str | None, seed: int | None) -> Truth:
-    return Truth.load(path) if path else Truth.default(seed)
+    """The truth file (or the drawn default), its [rig] table checked too: InputError naming the file."""
+    from mavcal.sim.rig_truth import RigTruth
+
+    truth = Truth.load(path) if path else Truth.default(seed)
+    try:
+        RigTruth.from_dict(truth.rig)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}" if path else str(exc)) from None
+    return truth
+
+
+class ParentWatch:
+    """Tells when the process that started the bench is gone, however it died (SIGKILL included): the
+    bench is then reparented, so ``os.getppid()`` no longer answers ``parent``."""
+
+    def __init__(self, parent: int | None, every_s: float = 0.5) -> None:
+        self.parent, self.every_s, self._next = parent, every_s, 0.0
+
+    def gone(self) -> bool:
+        if self.parent is None:
+            return False
+        now = time.monotonic()  # host time on purpose: this is about the host's processes, not the bench
+        if now < self._next:
+            return False
+        self._next = now + self.every_s
+        return os.getppid() != self.parent
 
 
 def run(
@@ -36,6 +63,7 @@ def run(
     flavour: str,
     seed: int | None,
     state_dir: str | None,
+    parent_pid: int | None = None,
 ) -> int:
     from mavcal.sim.autopilot import Autopilot
     from mavcal.sim.firmware import FLAVOURS
@@ -60,7 +88,7 @@ def run(
     rig = RigEmulator(clock, rig_truth, serial_link)
     autopilot = Autopilot(truth, FLAVOURS[flavour](truth, state), rig, link, rng)
 
-    stop = threading.Event()
+    stop, parent = threading.Event(), ParentWatch(parent_pid)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     rig.start()
@@ -69,6 +97,9 @@ def run(
         print(f"mavlink={mavlink}", flush=True)
         print("ready", flush=True)
         while not stop.is_set():
+            if parent.gone():
+                print("mavcal sim: the process that started it is gone", file=sys.stderr)
+                break
             autopilot.step(clock.now())
             link.wait(HOST_TICK)
     finally:

@@ -1,0 +1,155 @@
+"""The CLI's one error boundary and the inputs that used to crash or mislead (issue 14): each a known answer."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mavcal.cli import main
+from mavcal.errors import InputError, MavcalError
+from mavcal.params import files
+from mavcal.rig import config as rig_config
+from mavcal.service.bundle import read_json, write_json
+from mavcal.service.records import CalibrationRecord
+from mavcal.service.simproc import run_bench
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "match"),
+    [
+        ("a.param", "INS_ACCOFFS_X,1e39\n", r"a.param:1: value '1e39' of INS_ACCOFFS_X is not finite"),
+        ("a.param", "INS_ACC_ID,0x" + "f" * 400 + "\n", r"a.param:1: value '0xffff.*\(402 long\).* not a number"),
+        ("a.params", "1\t1\tINS_ACC_ID\t3\t²\n", r"a.params:1: vehicle id, component id and type must be integers"),
+        ("a.json", '{"params": ' * 5000 + "}" * 5000, r"a.json:1: not JSON \(RecursionError\)"),
+    ],
+)
+def test_parameter_files_refuse_with_file_and_line(tmp_path, name, text, match):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(InputError, match=match):
+        files.read(tmp_path / name)
+
+
+def test_non_utf8_and_nan_in_toml_name_the_file(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_bytes(b"[bus]\nport = \"\xff\"\n")
+    with pytest.raises(InputError, match=r"rig config .*rig.toml: not a text file"):
+        rig_config.load(path)
+    path.write_text("[motion]\npoll_rate_hz = nan\n")
+    with pytest.raises(InputError, match=r"rig.toml: motion.poll_rate_hz = nan must be a finite number"):
+        rig_config.load(path)
+
+
+def test_bundle_json_refusals_name_the_file(tmp_path):
+    path = tmp_path / "verification.json"
+    path.write_bytes(b'{"a": "\xff"}')
+    with pytest.raises(InputError, match=r"verification.json: not UTF-8 text \(byte 7\)"):
+        read_json(path)
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InputError, match=r"verification.json: not valid JSON \(RecursionError\)"):
+        read_json(path)
+
+
+def _bundle(tmp_path: Path) -> Path:
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    write_json(bundle / "manifest.json", {"identity": {"autopilot": "ardupilot"}})
+    write_json(bundle / "calibration.json", CalibrationRecord(autopilot="ardupilot"))
+    return bundle
+
+
+def test_report_rejects_a_malformed_verification_json_by_key(tmp_path, capsys):
+    bundle = _bundle(tmp_path)
+    (bundle / "verification.json").write_text(json.dumps({"maneuvers": [{"name": "roll", "ekf_before": {"rms": 1}}]}))
+    assert main(["report", str(bundle)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "verification.json: maneuvers[0].ekf_before.rms_deg: missing" in err
+
+
+def test_an_unexpected_error_is_one_line_exit_1_and_a_traceback_in_a_named_log(tmp_path, capsys):
+    bundle = _bundle(tmp_path)
+    (bundle / "report.html").mkdir()  # writing the report fails with an OSError nobody expected
+    assert main(["report", str(bundle)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("mavcal: internal error (IsADirectoryError")
+    log = Path(err.rsplit("traceback in ", 1)[1].strip())
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "report" in text.splitlines()[0]
+    log.unlink()
+
+
+def test_write_json_on_a_read_only_folder_leaves_no_tmp_file(tmp_path):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o500)
+    try:
+        if os.access(folder, os.W_OK):
+            pytest.skip("running as a user who can write anywhere")
+        with pytest.raises(InputError, match=r"cannot write .*calibration.json"):
+            write_json(folder / "calibration.json", {"a": 1})
+        assert list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o700)
+
+
+def test_demo_with_a_bad_truth_file_is_an_input_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[imu\n")
+    with pytest.raises(MavcalError, match=r"virtual bench exited early: .*bad.toml: not valid TOML") as caught:
+        with run_bench(truth=bad):
+            pass
+    assert caught.value.exit_code == 2
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_the_bench_dies_with_a_sigkilled_demo(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "mavcal", "demo", "--speedup", "3", "--out", str(tmp_path / "s")],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline, bench = time.monotonic() + 120, None
+        while bench is None and time.monotonic() < deadline and demo.poll() is None:
+            time.sleep(0.2)
+            bench = next((c for c in _children(demo.pid) if b" sim" in Path(f"/proc/{c}/cmdline").read_bytes()
+                          .replace(b"\0", b" ")), None)  # fmt: skip
+        assert bench is not None, "the demo never started its bench"
+        time.sleep(1.0)
+        demo.send_signal(signal.SIGKILL)
+        demo.wait()
+        deadline = time.monotonic() + 10
+        while _alive(bench) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(bench), "the bench outlived the demo that started it"
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
