@@ -153,3 +153,26 @@ def test_the_bench_dies_with_a_sigkilled_demo(tmp_path):
         if demo.poll() is None:
             demo.kill()
             demo.wait()
+
+
+def test_an_empty_backup_is_refused_before_connecting(tmp_path, capsys):
+    (tmp_path / "empty.params").write_text("# Onboard parameters for Vehicle 1\n")
+    assert main(["params", "restore", str(tmp_path / "empty.params"), "--fc", "udpin:127.0.0.1:9"]) == 2
+    assert "empty.params: no parameters in it; nothing to restore" in capsys.readouterr().err
+
+
+def test_a_nan_heartbeat_timeout_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as caught:
+        main(["params", "restore", "x.params", "--fc", "udp:14550", "--timeout", "nan"])
+    assert caught.value.code == 2 and "expected a positive number of seconds, got 'nan'" in capsys.readouterr().err
+
+
+def test_a_foreign_backup_restores_nothing_and_says_so(tmp_path, capsys):
+    """A backup whose names the vehicle has none of (another firmware's) used to 'restore 0 parameters', exit 0."""
+    foreign = tmp_path / "px4.params"
+    files.write(foreign, {"CAL_ACC0_XOFF": 0.5, "SENS_BOARD_ROT": 0}, types={"CAL_ACC0_XOFF": 9, "SENS_BOARD_ROT": 6})
+    with run_bench(speedup=3, flavour="ardupilot") as bench:
+        code = main(["params", "restore", str(foreign), "--fc", bench.fc, "--timeout", "30"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "px4.params: none of its 2 parameters exist on this vehicle (sysid 1, ardupilot)" in err

@@ -191,7 +191,7 @@ def test_truth_file(tmp_path):
 
 
 MANIFEST = {
-    "batch": {"name": "line", "plan": "fast", "detect_timeout": 30.0, "thresholds": {"attitude_error_deg": 2.5}},
+    "batch": {"name": "line", "plan": "fast", "detect_timeout": 30.0, "thresholds": {"verify_rms_deg": 2.5}},
     "rigs": [{"name": "rig-a", "port": "/dev/ttyUSB0", "fc": "udpin:127.0.0.1:14550"}],
     "vehicles": [{"name": "quad-01", "uid": 0x1234, "autopilot": "ardupilot", "rig": "rig-a"}],
 }

@@ -9,6 +9,7 @@ mavcal params upload SESSION --fc C    upload a finished session's parameters sa
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from mavcal.errors import InputError
@@ -49,7 +50,20 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _fc(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fc", required=True, help="the vehicle's connection, e.g. udpin:127.0.0.1:14550")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the heartbeat (default 10)")
+    p.add_argument(
+        "--timeout", type=_seconds, default=10.0, help="seconds to wait for the heartbeat (default 10)"
+    )
+
+
+def _seconds(text: str) -> float:
+    """An argparse type: a finite positive number of seconds (nan would wait forever)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
 
 
 def _diff(args: argparse.Namespace) -> int:
@@ -88,8 +102,16 @@ def _restore(args: argparse.Namespace) -> int:
     from mavcal.params import files
     from mavcal.params.upload import restore
 
-    files.read(args.backup)  # refuse a malformed backup before connecting
+    saved = files.read(args.backup).values  # refuse a malformed or empty backup before connecting
+    if not saved:
+        raise InputError(f"{args.backup}: no parameters in it; nothing to restore")
     with connect(args.fc, timeout=args.timeout) as vehicle:
+        if not set(saved) & set(vehicle.params.fetch_all()):
+            ident = vehicle.identity
+            raise InputError(
+                f"{args.backup}: none of its {len(saved)} parameters exist on this vehicle (sysid {ident.sysid}, "
+                f"{ident.autopilot}): a backup of another firmware? Nothing was restored"
+            )
         restored = restore(vehicle, args.backup)
     print(f"restored {len(restored)} parameters from {args.backup}" + (": " + ", ".join(restored) if restored else ""))
     return 0

@@ -15,7 +15,7 @@ Schema (every key not marked optional is required; unknown keys are refused so t
     gravity = 9.80665               # optional, local gravity at the station, m/s² (default: the session's)
     field_intensity = 0.4595        # optional, local magnetic field, gauss (default: keep the compass's scale)
     [batch.thresholds]              # optional, acceptance thresholds handed to the session (name = number)
-    attitude_error_deg = 2.0
+    verify_rms_deg = 2.0
 
     [[rigs]]                        # one table per rig, at least one
     name = "rig-a"

@@ -10,6 +10,7 @@ option left out means the session's default.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -35,11 +36,14 @@ class Spec:
     exclusive: str | None = None  #: options sharing this name are given one at a time (the rig)
     #: (lo, hi, unit): what Earth's surface has; a value outside is a typo (another unit) and refused
     on_earth: tuple[float, float, str] | None = None
+    keys: tuple[str, ...] | None = None  #: a NAME=NUMBER option: the names it knows (each number finite, > 0)
 
     def problem(self, label: str, value: Any) -> str | None:
         """What is wrong with ``value`` (outside the choices, the range, or Earth's values), ``label`` naming it."""
         if value is None:
             return None
+        if self.keys is not None:
+            return _named_numbers(label, value, self.keys)
         if self.choices is not None and value not in self.choices:
             return f"{label}: expected one of {', '.join(self.choices)}, got {brief(value)}"
         for bound, ok, words in ((self.gt, lambda b: value > b, "above"), (self.ge, lambda b: value >= b, "at least")):
@@ -57,6 +61,19 @@ class Spec:
         problem = self.problem(label, value)
         if problem is not None:
             raise InputError(f"{where}: {problem}" if where else problem)
+
+
+def _named_numbers(label: str, value: dict, keys: tuple[str, ...]) -> str | None:
+    for name, number in value.items():
+        if name not in keys:
+            return f"{label}: unknown name {brief(name)} (known: {', '.join(keys)})"
+        if isinstance(number, bool) or not isinstance(number, int | float) or not 0 < number < math.inf:
+            return f"{label}: {name} = {brief(number)} must be a positive number"
+    return None
+
+
+#: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
+DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
 
 
 def _option(default: Any = None, *, factory: Any = None, **spec: Any) -> Any:
@@ -92,7 +109,7 @@ class CalibrateOptions:
     )  # fmt: skip
     thresholds: dict[str, float] = _option(
         factory=dict, help="acceptance thresholds, e.g. verify_rms_deg=1.0 (default: the session's)",
-        surfaces=("cli", "api", "batch"),
+        surfaces=("cli", "api", "batch"), keys=tuple(DEFAULT_THRESHOLDS),
     )  # fmt: skip
     # Earth's surface has 9.76-9.83 m/s² and 0.22-0.67 gauss: the margins catch cm/s², nT and microtesla
     gravity: float = _option(G0, help="local gravity magnitude, m/s² (default: standard, as the autopilots assume)",

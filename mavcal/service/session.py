@@ -35,7 +35,7 @@ from mavcal.errors import (
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import raw_recording
 from mavcal.service.inputs import Inputs, check_inputs
-from mavcal.service.options import CalibrateOptions
+from mavcal.service.options import DEFAULT_THRESHOLDS, CalibrateOptions
 from mavcal.service.phase import Phase, load_phase
 from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecord
 
@@ -45,8 +45,6 @@ Progress = Callable[[dict], None]
 RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
 #: host seconds without a heartbeat after which the FC counts as gone (ArduPilot sends one a second)
 LINK_TIMEOUT_S = 3.5
-#: acceptance thresholds (overridable): attitude error after calibration on the verify maneuvers, deg
-DEFAULT_THRESHOLDS = {"verify_rms_deg": 1.0, "verify_max_deg": 3.0}
 
 
 class _Emitter:

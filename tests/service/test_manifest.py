@@ -20,7 +20,7 @@ detect_timeout = 30
 gravity = 9.8036
 field_intensity = 0.46
 [batch.thresholds]
-attitude_error_deg = 2.5
+verify_rms_deg = 2.5
 
 [[rigs]]
 name = "rig-a"
@@ -55,7 +55,7 @@ def test_a_full_manifest_reads_with_paths_relative_to_it(tmp_path):
     assert m.batch.name == "line-3" and m.batch.plan == "paper" and m.batch.upload is False
     assert m.batch.store == f"sqlite:///{(tmp_path / 'results.db').resolve()}"
     assert m.batch.mount == "prompt" and m.batch.detect_timeout == 30.0
-    assert m.batch.thresholds == {"attitude_error_deg": 2.5}
+    assert m.batch.thresholds == {"verify_rms_deg": 2.5}
     assert m.batch.out == tmp_path / "sessions"
     assert m.batch.gravity == 9.8036 and m.batch.field_intensity == 0.46
     assert [r.name for r in m.rigs] == ["rig-a", "rig-b"]
@@ -88,7 +88,7 @@ def test_an_absolute_or_server_store_url_is_kept(tmp_path):
         ("detect_timeout = 30", "detect_timeout = -1", "batch.detect_timeout"),
         ("gravity = 9.8036", "gravity = 0", "batch.gravity"),
         ("field_intensity = 0.46", 'field_intensity = "strong"', "batch.field_intensity"),
-        ("attitude_error_deg = 2.5", 'attitude_error_deg = "big"', "thresholds.attitude_error_deg"),
+        ("verify_rms_deg = 2.5", 'verify_rms_deg = "big"', "thresholds.verify_rms_deg"),
         ('port = "/dev/ttyUSB0"', 'port = "/dev/ttyUSB0"\nconfig = "x.toml"', "rigs[0]"),
         ('fc = "udpin:127.0.0.1:14550"', "", "rigs[0].fc"),
         ('name = "rig-b"', 'name = "rig-a"', "rig-a"),

@@ -56,18 +56,18 @@ def test_the_three_surfaces_hand_the_session_the_same_options(tmp_path):
     rig = RigSpec("rig-a", "udpin:127.0.0.1:14550", port="/dev/ttyUSB0")
     args = _calibrate_parser().parse_args(
         ["--fc", rig.fc, "--rig", "/dev/ttyUSB0", "--plan", "paper", "--no-upload", "--expected-uid", "0x1234",
-         "--autopilot", "ardupilot", "--threshold", "attitude_error_deg=2.5", "--gravity", "9.8036",
+         "--autopilot", "ardupilot", "--threshold", "verify_rms_deg=2.5", "--gravity", "9.8036",
          "--field-intensity", "0.46"]
     )  # fmt: skip
     from_cli = service_cli.calibrate_options(args)
     request = JobRequest(rig="rig-a", plan="paper", upload=False, expected_uid=0x1234, autopilot="ardupilot",
-                         thresholds={"attitude_error_deg": 2.5}, gravity=9.8036, field_intensity=0.46)  # fmt: skip
+                         thresholds={"verify_rms_deg": 2.5}, gravity=9.8036, field_intensity=0.46)  # fmt: skip
     from_api = session_options(rig, **{f.name: getattr(request, f.name) for f in options.options("api")})
     (tmp_path / "m.toml").write_text(GOOD)
     m = load_manifest(tmp_path / "m.toml")
     from_manifest = session_options(rig, **m.batch.session_options(), **m.vehicles[0].session_options())
     assert from_cli == from_api == from_manifest
-    assert from_cli.expected_uid == 0x1234 and from_cli.thresholds == {"attitude_error_deg": 2.5}
+    assert from_cli.expected_uid == 0x1234 and from_cli.thresholds == {"verify_rms_deg": 2.5}
 
 
 @pytest.mark.parametrize(
@@ -112,3 +112,17 @@ def test_the_light_autopilot_names_are_the_registry_s():
     from mavcal.params.autopilot import AUTOPILOTS
 
     assert AUTOPILOT_NAMES == tuple(AUTOPILOTS) and options.spec("autopilot").choices == ("auto", *AUTOPILOTS)
+
+
+def test_threshold_names_and_numbers_are_checked_on_every_surface(tmp_path):
+    """A misspelt threshold used to be ignored silently (the session read only its own names)."""
+    with pytest.raises(InputError, match=r"thresholds: unknown name 'attitude_error_deg' \(known: verify_rms_deg"):
+        options.check(options.CalibrateOptions(fc="udp:14550", thresholds={"attitude_error_deg": 2.0}))
+    with pytest.raises(InputError, match=r"thresholds: verify_max_deg = -1.0 must be a positive number"):
+        options.check(options.CalibrateOptions(fc="udp:14550", thresholds={"verify_max_deg": -1.0}))
+    (tmp_path / "m.toml").write_text(GOOD.replace("verify_rms_deg = 2.5", "attitude_error_deg = 2.5"))
+    with pytest.raises(InputError, match=r"m.toml: batch.thresholds: unknown name 'attitude_error_deg'"):
+        load_manifest(tmp_path / "m.toml")
+    (tmp_path / "m.toml").write_text(GOOD.replace("detect_timeout = 30", "detect_timeout = nan"))
+    with pytest.raises(InputError, match=r"m.toml: batch.detect_timeout = nan must be a finite number"):
+        load_manifest(tmp_path / "m.toml")
