@@ -3,7 +3,7 @@
 Each truth starts from the bench's default MPU-6050 / HMC5883L-class draw and is pushed to the corners the
 issue asks for: scale errors at +-3 %, cross-axis at +-2 %, the board 3 deg off the plate, 4x the noise; a
 sloppy rig with joint zeros up to 0.5 deg off, 0.25 deg of backlash per joint and ring axis errors up to
-0.3 deg. Every truth runs `mavcal demo` (the session: bench, plan, fit, upload, verification) at speed-up 5;
+0.3 deg. Every truth runs `mavcal demo` (the session: bench, plan, fit, upload, verification) at ``--speedup``;
 its bundle is then scored against the truth file (which only this script and the tests read):
 
   per sensor   intrinsic error (ppm: the symmetric part S of K M = R S, minus I: scale and non-orthogonality,
@@ -13,7 +13,7 @@ its bundle is then scored against the truth file (which only this script and the
                five parameters by fitting the rig model to the bench's plate kinematics;
   attitude     worst-maneuver RMS / max of mavcal's EKF with the full fit and on the data as sent (before).
 
-Usage: python bench/accuracy.py [--truths 10] [--seed 100] [--load] [--out DIR]
+Usage: python bench/accuracy.py [--truths 10] [--seed 100] [--speedup 5] [--load] [--out DIR]
 ``--load`` runs two busy loops beside the bench for the whole run (this machine has 2 cores).
 """
 
@@ -38,33 +38,37 @@ from mavcal.conventions.sensor_model import Affine3
 from mavcal.sim.plate import joint_axis
 from mavcal.sim.truth import Truth
 
-SPEEDUP = 5
 STEP_DEG = 360.0 / 4096
 BIAS_UNITS = {"acc": (G0 * 1e-3, "mg"), "gyro": (np.radians(1.0), "deg/s"), "mag": (1e-3, "mG")}
 
 
-def _corner(rng: np.random.Generator, mount_deg: float = 3.0) -> np.ndarray:
-    """A datasheet corner: every scale error +-3 %, every cross-axis term +-2 %, mounted mount_deg off."""
+def _corner(rng: np.random.Generator) -> np.ndarray:
+    """A datasheet corner: every scale error +-3 %, every cross-axis term +-2 %."""
     s = np.diag(1 + 0.03 * rng.choice([-1, 1], 3))
     c = 0.02 * rng.choice([-1, 1], (3, 3))
     np.fill_diagonal(c, 0.0)
+    return s + c
+
+
+def _mount(rng: np.random.Generator, deg: float = 3.0) -> np.ndarray:
     axis = rng.normal(size=3)
-    mount = Rotation.from_rotvec(np.radians(mount_deg) * axis / np.linalg.norm(axis)).as_matrix()
-    return (s + c) @ mount
+    return Rotation.from_rotvec(np.radians(deg) * axis / np.linalg.norm(axis)).inv().as_matrix()
 
 
 def make_truth(seed: int) -> Truth:
-    """The bench's default draw for ``seed``, pushed to the corners of the issue's test matrix."""
+    """The bench's default draw for ``seed``, pushed to the corners of the issue's test matrix: the board (both
+    IMUs and the internal compass) 3 deg off the plate, the external compass 3 deg off on its own."""
     truth = Truth.default(seed)
     rng = np.random.default_rng(seed + 10_000)
+    board = _mount(rng)
     for imu in truth.imu:
-        imu.accel_M = _corner(rng).tolist()
-        imu.gyro_M = _corner(rng).tolist()
+        imu.accel_M = (_corner(rng) @ board).tolist()
+        imu.gyro_M = (_corner(rng) @ board).tolist()
         imu.accel_noise_density *= 4
         imu.gyro_noise_density *= 4
     for compass in truth.compass:
-        compass.M = (np.eye(3) + rng.uniform(-0.04, 0.04, (3, 3))) @ _corner(rng, 3.0)
-        compass.M = compass.M.tolist()
+        mount = _mount(rng) if compass.external else board
+        compass.M = ((np.eye(3) + rng.uniform(-0.04, 0.04, (3, 3))) @ mount).tolist()
         compass.noise *= 4
     for name in ("roll", "pitch", "yaw"):
         joint = truth.rig[name]
@@ -132,7 +136,7 @@ def score_sensor(fit: dict, true: Affine3, sensor: str) -> dict:
     }
 
 
-def run_truth(seed: int, out: Path) -> dict:
+def run_truth(seed: int, out: Path, speedup: float) -> dict:
     truth = make_truth(seed)
     path = out / f"truth_{seed}.toml"
     path.write_text(truth.dumps())
@@ -147,7 +151,7 @@ def run_truth(seed: int, out: Path) -> dict:
             "--truth",
             str(path),
             "--speedup",
-            str(SPEEDUP),
+            str(speedup),
             "--out",
             str(bundle),
             "--json",
@@ -161,8 +165,13 @@ def run_truth(seed: int, out: Path) -> dict:
     row: dict = {"seed": seed, "exit": proc.returncode, "seconds": time.monotonic() - started}
     result = json.loads((bundle / "result.json").read_text()) if (bundle / "result.json").exists() else {}
     row["error"] = result.get("error")
+    return score_bundle(row, bundle, truth)
+
+
+def score_bundle(row: dict, bundle: Path, truth: Truth) -> dict:
+    """Score a session bundle's calibration.json (and verification.json) against the truth it ran on."""
     calibration = bundle / "calibration.json"
-    if not calibration.exists():
+    if not calibration.exists() or not json.loads(calibration.read_text()).get("sensors"):
         return row
     cal = json.loads(calibration.read_text())
     row["sensors"] = {}
@@ -184,6 +193,42 @@ def run_truth(seed: int, out: Path) -> dict:
         summary = json.loads(verification.read_text())["summary"]
         row["attitude"] = {k: summary[k] for k in ("ekf_full_fit", "ekf_before", "autopilot_after") if k in summary}
     return row
+
+
+def rescore(bundle: Path, truth_path: Path) -> dict:
+    """A recorded session refitted with this mavcal (`mavcal fit`, the shipped path) and, when it got as far
+    as the upload, its verification recomputed from its own recordings (service.verification.verify)."""
+    from mavcal.params import files
+    from mavcal.service.bundle import write_json
+    from mavcal.service.fitting import raw_recording
+    from mavcal.service.phase import load_phase
+    from mavcal.service.plots import noise_reports
+    from mavcal.service.session import fit_phase, refit
+    from mavcal.service.verification import verify
+
+    truth = Truth.load(truth_path)
+    row: dict = {"seed": truth.seed, "bundle": str(bundle), "exit": 0, "error": None, "rescored": True}
+    try:
+        refit(bundle)
+    except Exception as exc:  # a bundle the fit refuses is a result to report, not a crash
+        row.update(exit=getattr(exc, "exit_code", 1), error=str(exc))
+        return row
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    projection = json.loads((bundle / "calibration.json").read_text()).get("projection") or {}
+    if (bundle / "verify_after.tlog").exists() and projection.get("values"):
+        from mavcal.rig import config as rig_config
+        from mavcal.service.options import CalibrateOptions as Options
+
+        backup = files.read(bundle / manifest["backup"]).values
+        flavour = manifest["identity"]["autopilot"]
+        data = raw_recording(load_phase(bundle, "calibration"), flavour, backup)
+        opts = Options(fc=manifest["fc"], gravity=truth.earth.gravity, field_intensity=truth.earth.field_intensity)
+        fit = fit_phase(data, opts, rig_config.from_dict(manifest["rig_config"]))
+        held = {**backup, **projection["values"]}
+        before, after = load_phase(bundle, "verify_before"), load_phase(bundle, "verify_after")
+        verification, _ = verify(fit, before, after, flavour, backup, held, noise_reports(data), truth.earth.gravity)
+        write_json(bundle / "verification.json", verification)
+    return score_bundle(row, bundle, truth)
 
 
 def busy_loops(n: int) -> list[subprocess.Popen]:
@@ -239,15 +284,27 @@ def main() -> None:
     parser.add_argument("--truths", type=int, default=10)
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--load", action="store_true", help="two busy loops beside the bench")
+    parser.add_argument("--speedup", type=float, default=5.0, help="bench speed-up (<= 5; less on a busy machine)")
     parser.add_argument("--out", type=Path, default=None, help="keep the truths and bundles here")
+    parser.add_argument(
+        "--rescore", nargs="+", metavar="BUNDLE=TRUTH", help="refit and score recorded sessions instead of running new"
+    )
     args = parser.parse_args()
+    if args.rescore:
+        rows = []
+        for pair in args.rescore:
+            bundle, truth = pair.split("=", 1)
+            rows.append(rescore(Path(bundle), Path(truth)))
+            print(json.dumps(rows[-1]), flush=True)
+        report(rows)
+        return
     out = args.out or Path(tempfile.mkdtemp(prefix="mavcal-accuracy-"))
     out.mkdir(parents=True, exist_ok=True)
     loops = busy_loops(2) if args.load else []
     rows = []
     try:
         for i in range(args.truths):
-            row = run_truth(args.seed + i, out)
+            row = run_truth(args.seed + i, out, args.speedup)
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:
