@@ -58,6 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--port", type=int, default=8321, help="TCP port (default 8321)")
     serve.add_argument("--token", default=os.environ.get("MAVCAL_TOKEN"), help="bearer token (or $MAVCAL_TOKEN)")
     serve.add_argument("--out", type=Path, default=Path("mavcal-sessions"), help="folder for job bundles")
+    serve.add_argument("--plans", type=Path, help="folder of the plan files a job may name (default: named plans only)")
     serve.set_defaults(func=cmd_serve)
 
 
@@ -329,6 +330,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             port=args.port,
             token=args.token,
             out=args.out,
+            plans=args.plans,
             announce=lambda line: print(line, flush=True),
         )
     finally:

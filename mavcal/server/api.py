@@ -4,7 +4,11 @@ Every route but ``/health`` wants ``Authorization: Bearer TOKEN`` (the OpenAPI s
 ``/openapi.json`` too, so nothing about the station leaks). A job runs the single calibration session
 on one rig in a thread; its progress is kept and replayed to any number of followers as server-sent
 events (``GET /jobs/{id}/events``: ``progress`` events, then one ``end`` event). A rig runs one job at
-a time (409 otherwise). Bad input gets a 4xx naming what was wrong.
+a time (409 otherwise). Bad input gets a 4xx naming what was wrong, never echoing it.
+
+Before the app sees a request, :class:`Guard` refuses a missing or wrong token (401) and a body over
+MAX_BODY_BYTES (413, by its Content-Length or as it streams in): nothing is buffered or parsed first.
+A job's ``plan`` is a named plan or the name of a file in the station's plans folder, never a path.
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ import asyncio
 import contextlib
 import dataclasses
 import io
+import json
+import os
+import re
 import secrets
 import threading
 import uuid
@@ -25,13 +32,14 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import ConfigDict, Field, create_model
 
 from mavcal.conventions.jsonable import jsonable
-from mavcal.errors import InputError, MavcalError, UserAbort
+from mavcal.errors import InputError, MavcalError, UserAbort, brief
 from mavcal.fleet.batch import session_options
 from mavcal.fleet.manifest import RigSpec
 from mavcal.fleet.store import Store
@@ -39,6 +47,9 @@ from mavcal.service import options
 from mavcal.service.inputs import check_options
 
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}
+MAX_BODY_BYTES = 64 * 1024  #: a job request is a few hundred bytes
+PLAN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  #: a plan file's name in the plans folder
+MAX_ID = 2**63 - 1  #: the store's integer ids (SQL BIGINT)
 BEARER = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
 
@@ -65,6 +76,51 @@ JobRequest = create_model(
     vehicle=(str | None, Field(None, max_length=200, description="a name to record with the session")),
     **{f.name: _job_field(f) for f in options.options("api")},
 )
+
+
+class Guard:
+    """ASGI middleware: the token and the body size checked from the headers, before the app reads or
+    parses a byte of the body; a body without Content-Length is cut off at ``max_body`` as it streams."""
+
+    def __init__(self, app: Any, token: str, max_body: int = MAX_BODY_BYTES, open_paths: tuple = ("/health",)):
+        self.app, self.token, self.max_body, self.open_paths = app, token.encode(), max_body, open_paths
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.decode("latin-1").lower(): v for k, v in scope["headers"]}
+        if scope["path"] not in self.open_paths and not self._authorised(headers.get("authorization", b"")):
+            return await _reply(send, 401, "missing or wrong bearer token", [(b"www-authenticate", b"Bearer")])
+        length = headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_body):
+            return await _reply(send, 413, f"request body over {self.max_body} bytes")
+        seen, replied = 0, False
+
+        async def limited_receive() -> dict:
+            nonlocal seen, replied
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > self.max_body and not replied:
+                replied = True  # answer now; the app sees the client gone and its own answer is dropped
+                await _reply(send, 413, f"request body over {self.max_body} bytes")
+            return {"type": "http.disconnect"} if replied else message
+
+        async def guarded_send(message: dict) -> None:
+            if not replied:
+                await send(message)
+
+        await self.app(scope, limited_receive, guarded_send)
+
+    def _authorised(self, value: bytes) -> bool:
+        scheme, _, credentials = value.partition(b" ")
+        return scheme.lower() == b"bearer" and secrets.compare_digest(credentials.strip(), self.token)
+
+
+async def _reply(send: Callable, status: int, detail: str, headers: list | None = None) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    head = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *(headers or [])]
+    await send({"type": "http.response.start", "status": status, "headers": head})
+    await send({"type": "http.response.body", "body": body})
 
 
 @dataclass
@@ -102,8 +158,10 @@ class Job:
 class JobBoard:
     """The jobs of this server process; one at a time per rig."""
 
-    def __init__(self, store: Store, rigs: list[RigSpec], out: Path, calibrate: Callable[..., Any] | None) -> None:
-        self.store, self.out = store, out
+    def __init__(
+        self, store: Store, rigs: list[RigSpec], out: Path, calibrate: Callable[..., Any] | None, plans: Path | None
+    ) -> None:
+        self.store, self.out, self.plans = store, out, plans
         self.rigs = {rig.name: rig for rig in rigs}
         self._calibrate = calibrate
         self._jobs: dict[str, Job] = {}
@@ -121,13 +179,14 @@ class JobBoard:
         with self._lock:
             job = self._jobs.get(job_id)
         if job is None:
-            raise HTTPException(404, f"no job {job_id!r}")
+            raise HTTPException(404, f"no job {brief(job_id)}")
         return job
 
     def start(self, request: JobRequest) -> Job:
         rig = self.rigs.get(request.rig)
         if rig is None:
-            raise HTTPException(404, f"no rig named {request.rig!r}; known: {', '.join(sorted(self.rigs)) or 'none'}")
+            known = ", ".join(sorted(self.rigs)) or "none"
+            raise HTTPException(404, f"no rig named {brief(request.rig)}; known: {known}")
         if request.fc is not None:
             _check_connection(request.fc)
         try:  # the session's own checks (plan, output folder, gravity, field), answered here as a 400
@@ -162,7 +221,23 @@ class JobBoard:
 
     def _options(self, rig: RigSpec, request: JobRequest, out: Path):
         given = {f.name: getattr(request, f.name) for f in options.options("api")}
+        given["plan"] = self._plan(request.plan)
         return session_options(rig, out=out, **given)
+
+    def _plan(self, name: str) -> str:
+        """A named plan, or the path of the plan file ``name`` (or ``name``.toml) in the plans folder."""
+        from mavcal.rig.plans import NAMED_PLANS
+
+        if name in NAMED_PLANS:
+            return name
+        named = ", ".join(NAMED_PLANS)
+        if self.plans is None:
+            raise HTTPException(400, f"plan: one of {named} (this station has no plans folder)")
+        if PLAN_NAME.fullmatch(name):
+            for candidate in (self.plans / name, self.plans / f"{name}.toml"):
+                if candidate.is_file() and not candidate.is_symlink():
+                    return str(candidate)
+        raise HTTPException(400, f"plan: one of {named} or the name of a plan file in the station's plans folder")
 
     def _run(self, job: Job, rig: RigSpec, request: JobRequest) -> None:
         job.status = "running"
@@ -194,12 +269,14 @@ def create_app(
     token: str,
     *,
     out: Path = Path("mavcal-sessions"),
+    plans: Path | None = None,
     calibrate: Callable[..., Any] | None = None,
 ) -> FastAPI:
-    """The app; ``calibrate`` defaults to the real session (tests of the API alone may pass another)."""
+    """The app; ``plans``: the folder of the plan files a job may name; ``calibrate`` defaults to the real
+    session (tests of the API alone may pass another)."""
     if not token:
         raise InputError("the service needs a non-empty token")
-    board = JobBoard(store, rigs, out, calibrate)
+    board = JobBoard(store, rigs, out, calibrate, plans)
 
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -215,15 +292,26 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.board = board
+    app.add_middleware(Guard, token=token)
 
     def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         given = credentials.credentials if credentials else ""
         if not secrets.compare_digest(given.encode(), token.encode()):
             raise HTTPException(401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
 
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        """Where and why, never the input itself (it may be huge, or someone's file)."""
+        detail = [
+            {"loc": [brief(part, 40) if isinstance(part, str) else part for part in e.get("loc", ())],
+             "msg": brief(e.get("msg", ""), 200), "type": e.get("type")}
+            for e in exc.errors()[:20]
+        ]  # fmt: skip
+        return JSONResponse({"detail": detail}, status_code=422)
+
     @app.exception_handler(MavcalError)
     async def mavcal_error(_: Request, exc: MavcalError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=400)
+        return JSONResponse({"detail": brief(str(exc), 500)}, status_code=400)
 
     @app.get("/health", tags=["service"])
     def health() -> dict[str, str]:
@@ -308,7 +396,7 @@ def create_app(
             await asyncio.sleep(0.05)
 
     @api.get("/sessions", tags=["sessions"])
-    def list_sessions(batch: str | None = None, uid: Annotated[int | None, Query(ge=0)] = None) -> list[dict]:
+    def list_sessions(batch: str | None = None, uid: Annotated[int | None, Query(ge=0, lt=2**64)] = None) -> list[dict]:
         return store.sessions(batch=batch, uid=uid)
 
     @api.get("/sessions/{session_id}", tags=["sessions"])
@@ -322,9 +410,8 @@ def create_app(
         folder = _bundle(store, session_id)
         buffer = io.BytesIO()
         with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-            for path in sorted(folder.rglob("*")):
-                if path.is_file():
-                    archive.write(path, path.relative_to(folder))
+            for path in _bundle_files(folder):
+                archive.write(path, path.relative_to(folder))
         headers = {"Content-Disposition": f'attachment; filename="session-{session_id}.zip"'}
         return Response(buffer.getvalue(), media_type="application/zip", headers=headers)
 
@@ -336,9 +423,10 @@ def create_app(
         """A parameter file of the session: what it exported (ArduPilot .param, MAVProxy .parm, QGC
         .params, JSON), or ``backup``, every parameter before the first change (QGC .params)."""
         folder = _bundle(store, session_id) / "params"
-        files = sorted(folder.glob("backup-*.params")) if folder.is_dir() else []
+        found = [f for f in sorted(folder.glob("*")) if f.is_file() and not f.is_symlink()] if folder.is_dir() else []
+        files = [f for f in found if f.name.startswith("backup-") and f.suffix == ".params"]
         if format != "backup":
-            files = [f for f in sorted(folder.glob(f"*{PARAM_FORMATS[format]}")) if f not in files]
+            files = [f for f in found if f.suffix == PARAM_FORMATS[format] and f not in files]
         if not files:
             raise HTTPException(404, f"session {session_id} has no {format} parameter file")
         media = "application/json" if format == "json" else "text/plain"
@@ -349,7 +437,18 @@ def create_app(
     return app
 
 
+def _bundle_files(folder: Path) -> list[Path]:
+    """The bundle's regular files, symlinks (to files or folders) left out: a zip holds only the bundle."""
+    found = []
+    for root, dirs, names in os.walk(folder, followlinks=False):
+        dirs[:] = sorted(d for d in dirs if not os.path.islink(os.path.join(root, d)))
+        found += [Path(root, n) for n in sorted(names) if not os.path.islink(os.path.join(root, n))]
+    return [path for path in found if path.is_file()]
+
+
 def _session(store: Store, session_id: int) -> dict[str, Any]:
+    if not 0 < session_id <= MAX_ID:
+        raise HTTPException(404, f"no session {session_id}")
     session = store.session(session_id)
     if session is None:
         raise HTTPException(404, f"no session {session_id}")
@@ -381,6 +480,7 @@ def serve(
     port: int,
     token: str | None,
     out: Path,
+    plans: Path | None = None,
     announce: Callable[[str], None] = lambda line: None,
 ) -> int:
     """Run the service until Ctrl-C; ``announce`` gets the protocol lines ``url=...`` and, when it made one
@@ -397,7 +497,7 @@ def serve(
     if token is None:
         token = secrets.token_urlsafe(24)
         announce(f"token={token}")
-    app = create_app(store, rigs, token, out=out)
+    app = create_app(store, rigs, token, out=out, plans=plans)
     announce(f"url=http://{host}:{port}")
     uvicorn.run(app, host=host, port=port, log_level="warning")
     return 0
