@@ -9,7 +9,7 @@ clears the streams. Every timestamp is FC time: simulated time since boot, with 
 offset and drift.
 
 Known simplifications: HIGHRES_IMU carries the mag in gauss as the MAVLink spec says, unless the
-truth's [fc] highres_mag_bug asks for the ArduPilot snapshot's microgauss; there is no SCALED_IMU3;
+truth's [fc] highres_mag_bug asks for the ArduPilot snapshot's microgauss; SCALED_IMU3 needs a third IMU;
 PX4 streams nothing until asked, like ArduPilot (a real PX4 has default rates). ArduPilot's compass is read
 at 10 Hz (the mean of the samples since the last read) and repeated in the faster streams, and reads 0
 for the first seconds after boot (sensors.CompassRead); PX4's is sent with every sample.
@@ -33,6 +33,7 @@ from mavcal.sim.attitude import Mahony  # noqa: E402
 from mavcal.sim.firmware import Firmware  # noqa: E402
 from mavcal.sim.gyro_cal import BootGyroCal  # noqa: E402
 from mavcal.sim.link import UdpLink  # noqa: E402
+from mavcal.sim.px4_gyro_cal import OnlineGyroCal  # noqa: E402
 from mavcal.sim.rig_emulator import RigEmulator  # noqa: E402
 from mavcal.sim.sensors import CompassModel, CompassRead, ImuModel, LowPass, PlateSampler  # noqa: E402
 from mavcal.sim.truth import Truth  # noqa: E402
@@ -42,6 +43,7 @@ MSG_IDS = {
     "RAW_IMU": mavlink.MAVLINK_MSG_ID_RAW_IMU,
     "SCALED_IMU": mavlink.MAVLINK_MSG_ID_SCALED_IMU,
     "SCALED_IMU2": mavlink.MAVLINK_MSG_ID_SCALED_IMU2,
+    "SCALED_IMU3": mavlink.MAVLINK_MSG_ID_SCALED_IMU3,
     "HIGHRES_IMU": mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
     "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -123,6 +125,9 @@ class Autopilot:
         self.gyro_cal = None
         if ap and self.fw.params["INS_GYR_CAL"] == 1:
             self.gyro_cal = BootGyroCal(len(self.imus), rate)
+        self.online_gyro_cal = None  # PX4 starts its gyro_calibration module at boot when IMU_GYRO_CAL_EN = 1
+        if not ap and self.fw.params["IMU_GYRO_CAL_EN"] == 1:
+            self.online_gyro_cal = OnlineGyroCal(len(self.imus))
         self.pending_cal_ack = False
         self.next_heartbeat = self.t_up
         self.latest: tuple[dict, int, float] | None = None  # (batch, index, t) of the last sample
@@ -139,6 +144,20 @@ class Autopilot:
             self._ack(t, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, ACCEPTED if cal.converged else FAILED)
         elif not cal.converged:
             self._text(t, 4, "gyro calibration did not converge")
+
+    def _online_gyro_cal(self, t: float, raws: list) -> None:
+        slots = [self.fw.gyro_offsets(i) for i in range(len(self.imus))]
+        new = self.online_gyro_cal.feed(t, [g for _, g in raws], [a for a, _ in raws], [off for _, off in slots])
+        changed = []
+        for (names, _), offsets in zip(slots, new, strict=True):
+            if names and offsets is not None:
+                for name, v in zip(names, offsets, strict=True):
+                    self.fw.params.set(name, float(v))
+                changed += names
+        if changed:  # saved and announced, like a parameter set (the module sees its own change too)
+            self.online_gyro_cal.parameters_changed(t)
+            for name in changed:
+                self._send(t, self._param_value(name, self.fw.params.index[name]))
 
     # --- the loop ---------------------------------------------------------------------------------
     def step(self, now: float) -> None:
@@ -163,6 +182,8 @@ class Autopilot:
         if self.gyro_cal is not None:
             on = ts >= self.t_boot  # a batch can straddle the power-on of a reboot
             self.gyro_cal.feed([g[on] for _, g in raws], [a[on] for a, _ in raws])
+        if self.online_gyro_cal is not None and ts[-1] >= self.t_up:
+            self._online_gyro_cal(ts[-1], raws)
         calibrating = self.gyro_cal is not None
         acc = [self.lpf_acc[i](self.fw.correct_accel(i, a)) for i, (a, _) in enumerate(raws)]
         gyr = [self.lpf_gyr[i](self.fw.correct_gyro(i, g, calibrating=calibrating)) for i, (_, g) in enumerate(raws)]
@@ -282,6 +303,10 @@ class Autopilot:
             if len(self.imus) < 2:
                 return None
             return mavlink.MAVLink_scaled_imu2_message(ms, *self._imu_fields(1, 1), i16(self._temperature(1, t) * 100))
+        if name == "SCALED_IMU3":  # accepted by PX4 whatever the IMU count, sent only for a third IMU
+            if len(self.imus) < 3:
+                return None
+            return mavlink.MAVLink_scaled_imu3_message(ms, *self._imu_fields(2, 2), i16(self._temperature(2, t) * 100))
         if name == "HIGHRES_IMU":
             a, g, m = self._sample("acc", 0), self._sample("gyr", 0), self._sample("mag", 0)
             if self.truth.fc.highres_mag_bug and self.fw.flavour == "ardupilot":
@@ -366,6 +391,8 @@ class Autopilot:
         name = _param_name(msg.param_id)
         raw4 = _raw_param_value(bytes(msg.get_msgbuf()))
         echo = self.fw.handle_set(name, raw4, msg.param_type)
+        if echo and self.online_gyro_cal is not None:
+            self.online_gyro_cal.parameters_changed(t)
         for n in echo or ():
             index = 65535 if self.fw.flavour == "ardupilot" else self.fw.params.index[n]
             self._send(t, self._param_value(n, index))
@@ -409,6 +436,9 @@ class Autopilot:
             if int(msg.param1) not in (1, 3):
                 self._ack(t, cmd, UNSUPPORTED)
                 return
+            if self.fw.reboot_result != ACCEPTED:
+                self._ack(t, cmd, self.fw.reboot_result)
+                return
             self._ack(t, cmd, ACCEPTED)
             self.link.flush(t)
             fc = self.truth.fc
@@ -421,7 +451,7 @@ class Autopilot:
     def _set_message_interval(self, t: float, msg_id: int, interval_us: float) -> int:
         name = MSG_NAMES.get(msg_id)
         if name is None or name not in self.fw.streamable:
-            return DENIED
+            return self.fw.unstreamable_result
         if interval_us == -1 or interval_us == 0:  # stop / default rate (no default streams here)
             self.streams.pop(name, None)
             return ACCEPTED

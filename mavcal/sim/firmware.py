@@ -13,6 +13,7 @@ PX4 (sensor_calibration):
     gyro   y = R @ (x - CAL_GYROn_OFF)
     mag    y = R @ (S @ (x - CAL_MAGn_OFF))                S symmetric from SCALE/ODIAG (gauss)
     a slot n is used only if CAL_*n_ID equals the sensor's device id, else identity (and board rotation).
+    MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN is DENIED, as PX4 SITL answers it; CAL_* apply at once.
 """
 
 from __future__ import annotations
@@ -54,6 +55,10 @@ class Firmware:
     compass_hz: float | None = None
     #: how the onboard estimator's gains shrink after boot (None: constant gains)
     learning: Learning | None = None
+    #: the answer to MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: 0 accepted (ArduPilot), 2 denied (PX4 SITL)
+    reboot_result = 0
+    #: the answer to SET_MESSAGE_INTERVAL for a message it cannot stream: 2 denied, 4 failed (PX4 SITL, RAW_IMU)
+    unstreamable_result = 2
 
     def __init__(self, truth: Truth, state_dir: Path | None) -> None:
         self.truth = truth
@@ -294,8 +299,10 @@ class Px4(Firmware):
     )
     vehicle_name = "PX4"
     default_firmware = "1.15.4"
+    reboot_result = 2
+    unstreamable_result = 4
     streamable = frozenset(
-        {"SCALED_IMU", "SCALED_IMU2", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
+        {"SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "SYSTEM_TIME"}
     )
     SLOTS = 4
 
@@ -303,6 +310,8 @@ class Px4(Firmware):
         d = [
             ParamDef("MAV_SYS_ID", INT32, 1),
             ParamDef("SYS_AUTOSTART", INT32, 4001),
+            ParamDef("IMU_GYRO_CAL_EN", INT32, 1),  # the online gyro calibration (mavcal.sim.px4_gyro_cal)
+            ParamDef("SENS_IMU_AUTOCAL", INT32, 1),  # learns from the EKF's biases only armed or uncalibrated
             ParamDef("SENS_BOARD_ROT", INT32, 0),
             ParamDef("SENS_BOARD_X_OFF", REAL32, 0.0),
             ParamDef("SENS_BOARD_Y_OFF", REAL32, 0.0),
@@ -401,6 +410,14 @@ class Px4(Firmware):
 
     def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
         return raw  # PX4's SCALED_IMUn mag is the driver's sensor_mag, uncalibrated
+
+    def gyro_offsets(self, i: int) -> tuple[list[str], np.ndarray]:
+        """The CAL_GYROn_*OFF names of IMU i's slot (none if no slot matches) and the offsets in force."""
+        slot = self._slot("GYRO", self.truth.imu[i].gyro_id)
+        if slot is None:
+            return [], np.zeros(3)
+        names = [f"{slot}{a}OFF" for a in _XYZ]
+        return names, np.array([self.params[n] for n in names])
 
 
 FLAVOURS: dict[str, type[Firmware]] = {"ardupilot": ArduPilot, "px4": Px4}
