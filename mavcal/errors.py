@@ -26,6 +26,10 @@ class LinkError(MavcalError):
     exit_code = 3
 
 
+class RebootRefused(LinkError):
+    """The autopilot answered the reboot command with a refusal (PX4 SITL: DENIED)."""
+
+
 class RigError(MavcalError):
     """Servo not found, wrong model or baud, hardware error, lost bus, a plan outside the limits."""
 

@@ -62,7 +62,8 @@ class Recorder:
     def __init__(self, vehicle: Vehicle, rates: dict[str, float], tlog: Path | None = None) -> None:
         self._vehicle = vehicle
         self.rates = check_rates(rates)
-        self._store = SampleStore(vehicle.autopilot)
+        #: the IMU messages among the requested streams, in the order asked: the sources a series may come from
+        self._store = SampleStore(tuple(m for m in self.rates if m in IMU_MESSAGES))
         self._tlog = TlogWriter(tlog) if tlog is not None else None
         #: tlog stamps are wall-clock; one fixed offset keeps them equal to t_host + wall_offset
         self.wall_offset = time.time() - time.monotonic()
@@ -155,6 +156,10 @@ class Recorder:
 
     def attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self._store.attitude()
+
+    def received_types(self) -> list[str]:
+        """Every message type received so far (also those not asked for)."""
+        return self._store.received_types()
 
     @property
     def clock(self) -> ClockMap:

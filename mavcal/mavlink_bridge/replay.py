@@ -13,7 +13,6 @@ import numpy as np
 from mavcal.errors import InputError
 from mavcal.mavlink_bridge._mav import mavutil
 from mavcal.mavlink_bridge.clock import ClockMap, fit_clock
-from mavcal.mavlink_bridge.identity import autopilot_name
 from mavcal.mavlink_bridge.streams import IMU_MESSAGES, SampleStore
 from mavcal.mavlink_bridge.vehicle import is_autopilot
 from mavcal.samples import Series
@@ -52,20 +51,21 @@ class Replay:
         return fit_clock(*self._store.times(stream))
 
 
-def replay(tlog_path: str | Path, *, sysid: int | None = None) -> Replay:
-    """Decode a .tlog written by the recorder (or MAVProxy, QGC, Mission Planner)."""
+def replay(tlog_path: str | Path, *, sysid: int | None = None, sources: tuple[str, ...] = IMU_MESSAGES) -> Replay:
+    """Decode a .tlog written by the recorder (or MAVProxy, QGC, Mission Planner); ``sources`` as for
+    :class:`SampleStore` (the session passes the streams it recorded)."""
     path = Path(tlog_path)
     if not path.is_file():
         raise InputError(f"tlog {path} does not exist")
     messages = _read(path)
-    target, autopilot = None, "ardupilot"
+    target = None
     for msg in messages:
         if msg.get_type() == "HEARTBEAT" and is_autopilot(msg) and (sysid is None or msg.get_srcSystem() == sysid):
-            target, autopilot = (msg.get_srcSystem(), msg.get_srcComponent()), autopilot_name(msg)
+            target = (msg.get_srcSystem(), msg.get_srcComponent())
             break
     if target is None:
         raise InputError(f"tlog {path}: no autopilot heartbeat in {len(messages)} messages")
-    store = SampleStore(autopilot)
+    store = SampleStore(sources)
     for msg in messages:
         if (msg.get_srcSystem(), msg.get_srcComponent()) == target:
             store.add(msg, msg._timestamp)

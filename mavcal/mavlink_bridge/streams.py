@@ -14,7 +14,6 @@ from scipy.spatial.transform import Rotation
 
 from mavcal.conventions.units import INT16_QUANTUM, MG, MGAUSS, MRAD_S, MS, US
 from mavcal.errors import InputError
-from mavcal.params.autopilot import autopilot
 from mavcal.samples import Series
 
 SENSORS = ("acc", "gyro", "mag")
@@ -80,12 +79,16 @@ class _Table:
 class SampleStore:
     """Samples per (message type, instance): columns t_fc, t_host, 9 sensor values, valid bits.
 
-    The sources tried for a sensor follow the autopilot's ``imu_sources``; PX4's HIGHRES_IMU has the EKF's
-    bias estimates subtracted (autopilot_facts.md §4.4), so PX4 prefers SCALED_IMU.
+    ``sources`` are the IMU messages a sensor's series may come from, most preferred first: the ones
+    whose correction the caller can undo (the firmware decides, mavcal.params); every IMU message is
+    kept, but only these are chosen by default.
     """
 
-    def __init__(self, autopilot: str = "ardupilot") -> None:
-        self.autopilot = autopilot
+    def __init__(self, sources: tuple[str, ...] = IMU_MESSAGES) -> None:
+        unknown = [m for m in sources if m not in IMU_MESSAGES]
+        if unknown:
+            raise InputError(f"not IMU messages: {', '.join(unknown)} (expected some of {', '.join(IMU_MESSAGES)})")
+        self.preferred = tuple(sources)
         self._lock = threading.Lock()
         self._imu: dict[tuple[str, int], _Table] = {}
         self._counts: dict[tuple[str, int], list[int]] = {}
@@ -146,9 +149,8 @@ class SampleStore:
     def sources(self, sensor: str, instance: int) -> list[str]:
         """Message types that carried this sensor instance, most preferred first."""
         bit = _sensor_bit(sensor)
-        order = autopilot(self.autopilot).imu_sources
         with self._lock:
-            return [m for m in order if self._counts.get((m, instance), [0, 0, 0])[bit] > 0]
+            return [m for m in self.preferred if self._counts.get((m, instance), [0, 0, 0])[bit] > 0]
 
     def count(self, sensor: str = "acc", instance: int = 0, source: str | None = None) -> int:
         bit = _sensor_bit(sensor)
@@ -166,7 +168,8 @@ class SampleStore:
             found = self.sources(sensor, instance)
             if not found:
                 raise InputError(
-                    f"no {sensor} samples for instance {instance} were received (streams seen: {self.received_types()})"
+                    f"no {sensor} samples for instance {instance} were received in {'/'.join(self.preferred)} "
+                    f"(streams seen: {self.received_types()})"
                 )
             source = found[0]
         with self._lock:

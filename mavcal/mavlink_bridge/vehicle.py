@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mavcal.errors import InputError, LinkError
+from mavcal.errors import InputError, LinkError, RebootRefused
 from mavcal.mavlink_bridge._mav import mavlink
 from mavcal.mavlink_bridge.connection import parse_connection
 from mavcal.mavlink_bridge.identity import (
@@ -31,7 +31,8 @@ from mavcal.params.autopilot import autopilot
 MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-MAV_RESULT_IN_PROGRESS = 5
+MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
+_RESULT_NAMES = {1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED"}
 #: heartbeat types that are not the autopilot even when they claim an autopilot type
 _NOT_AUTOPILOT_TYPES = {5, 6, 18, 26, 27, 30, 31, 32, 34, 36, 42}  # tracker, GCS, onboard, gimbal, ADSB, camera...
 SIGNING_ENV = "MAVCAL_SIGNING_KEY"
@@ -258,11 +259,27 @@ class Vehicle:
         link = self.link
         period = self._heartbeat_period()
         boot_before = self._boot_time(wait=max(1.0, 3 * period))
-        link.send(link.mav.command_long_encode(*self.target, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, *[0] * 6))
+        with link.subscribe("COMMAND_ACK") as acks:
+            link.send(link.mav.command_long_encode(*self.target, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, *[0] * 6))
+            self._wait_for_reboot(acks, timeout, period, boot_before)
+        for recorder in list(self._recorders):
+            recorder.after_reboot()
+
+    def _wait_for_reboot(self, acks, timeout: float, period: float, boot_before: float | None) -> None:
+        """Until the FC is back; a refusal in its COMMAND_ACK (PX4 SITL answers DENIED) ends the wait at once."""
+        link = self.link
         deadline = time.monotonic() + timeout
         silence = max(2.5 * period, 0.3)
         went_quiet, seen = False, self.heartbeats
         while time.monotonic() < deadline:
+            while not acks.empty():
+                ack, _ = acks.get_nowait()
+                refused = ack.result not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS)
+                if self._from_vehicle(ack) and ack.command == MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and refused:
+                    raise RebootRefused(
+                        f"{link.endpoint.text}: the autopilot refused to reboot "
+                        f"({_RESULT_NAMES.get(ack.result, ack.result)}); restart it by power or process"
+                    )
             time.sleep(min(0.05, period / 4))
             if time.monotonic() - self.last_heartbeat >= silence:
                 went_quiet = True
@@ -276,8 +293,6 @@ class Vehicle:
         else:
             state = "did not come back" if went_quiet else "never showed that it rebooted"
             raise LinkError(f"{link.endpoint.text}: the autopilot {state} within {timeout:g} s of the reboot command")
-        for recorder in list(self._recorders):
-            recorder.after_reboot()
 
     def _boot_time(self, wait: float) -> float | None:
         """The FC's time since boot (s) from a requested SYSTEM_TIME, or None if none came."""

@@ -31,6 +31,10 @@ AXES = "XYZ"
 CUSTOM_ROTATIONS = (101, 102)
 COMPASS_SCALE_RANGE = (1 / 1.5, 1.5)
 
+#: The IMU streams a calibration records, most preferred first: HIGHRES_IMU (floats) and RAW_IMU carry the
+#: first IMU and compass, SCALED_IMU2 the second; each through the chain below, which inverts exactly.
+IMU_STREAMS = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU2")
+
 #: Parameters that act only after a reboot (autopilot_facts.md §1.2, §1.4, §1.7, §2.5).
 REBOOT_PREFIXES = ("INS_TCAL", "CUST_ROT", "COMPASS_PRIO", "COMPASS_ENABLE")
 #: calibration values EKF3 has learned biases and field states against: after a change without a reboot its
@@ -222,6 +226,16 @@ def chain(params: Params, sensor: str, instance: int) -> Affine3:
     raise InputError(f"unknown sensor {sensor!r} (acc, gyro, mag)")
 
 
+def driver_step(params: Params, sensor: str, stream_instance: int) -> float:
+    """No truncation before the chain that the link would show (0.0)."""
+    return 0.0
+
+
+def self_learned(params: Params) -> list[str]:
+    """Nothing while running: INS_GYR_CAL learns the gyro offsets only at boot (mavcal turns it off)."""
+    return []
+
+
 def neutral(params: Params) -> dict[str, float]:
     """Values that make every stream carry the driver-rotated sensor data (autopilot_facts.md §3.2a).
 
@@ -385,7 +399,7 @@ class ArduPilot:
     sensors = SENSORS
     max_instances = MAX_INSTANCES
     param_encoding = "c_cast"
-    imu_sources = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+    imu_sources = IMU_STREAMS
     param_files = ("ardupilot.param", "ardupilot.parm")  # Mission Planner's and MAVProxy's
     boot_learners = ("INS_GYR_CAL",)
     started_params = ("INS_ACC_ID", "INS_GYR_ID")  # written when the IMU registers (read 0 before, on SITL)
@@ -409,6 +423,8 @@ class ArduPilot:
     hold_mag = staticmethod(hold_mag)
     keep_after_neutral = staticmethod(keep_after_neutral)
     rotation_removed = staticmethod(rotation_removed)
+    driver_step = staticmethod(driver_step)
+    self_learned = staticmethod(self_learned)
 
     @staticmethod
     def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:

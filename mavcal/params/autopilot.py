@@ -29,7 +29,7 @@ class Autopilot(Protocol):
     sensors: tuple[str, ...]
     max_instances: int
     param_encoding: str  #: MAVLink parameter encoding ("c_cast", "bytewise") when AUTOPILOT_VERSION is silent
-    imu_sources: tuple[str, ...]  #: IMU message types, most preferred first
+    imu_sources: tuple[str, ...]  #: the IMU messages a calibration records and inverts, most preferred first
     param_files: tuple[str, ...]  #: the session's parameter files in the firmware's own formats, main one first
     boot_learners: tuple[str, ...]  #: parameters that make the firmware re-learn gyro offsets by itself
     started_params: tuple[str, ...]  #: set by the firmware once its sensors registered (0 while it starts)
@@ -55,6 +55,14 @@ class Autopilot(Protocol):
 
     def stream_chain(self, params: Params, sensor: str, instance: int, source: str) -> Affine3:
         """What turns raw data into what the ``source`` stream of a stream instance carries."""
+        ...
+
+    def driver_step(self, params: Params, sensor: str, instance: int) -> float:
+        """The step of a truncation toward zero before the chain (PX4's simulated FIFO), 0 for none."""
+        ...
+
+    def self_learned(self, params: Params) -> list[str]:
+        """Parameters the running firmware writes by itself (PX4's online gyro calibration)."""
         ...
 
     def neutral(self, params: Params) -> dict[str, float]: ...

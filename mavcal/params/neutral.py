@@ -42,5 +42,12 @@ def stream_chain(flavour: str, params: Params, sensor: str, instance: int, sourc
 def raw_from_reported(
     flavour: str, params: Params, sensor: str, instance: int, reported: np.ndarray, source: str = "SCALED_IMU"
 ) -> np.ndarray:
-    """(N, 3) reported samples back to the raw samples the neutral vehicle would have sent."""
-    return stream_chain(flavour, params, sensor, instance, source).inverse().apply(reported)
+    """(N, 3) reported samples back to the raw samples the neutral vehicle would have sent; where the driver
+    truncated toward zero before the chain (PX4's simulated FIFO), by the mean of that step, not its floor:
+    the half step toward zero is added back, tapered to nothing across the zero step, where the truncation
+    of noisy samples is unbiased."""
+    raw = stream_chain(flavour, params, sensor, instance, source).inverse().apply(reported)
+    step = autopilot(flavour).driver_step(params, sensor, instance)
+    if step <= 0:
+        return raw
+    return raw + np.sign(raw) * np.minimum(np.abs(raw), step) / 2

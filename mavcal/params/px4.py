@@ -30,6 +30,19 @@ ROTATION_CODES = range(0, 41)
 CUSTOM_EULER = 100
 LEVEL_NAMES = ["SENS_BOARD_X_OFF", "SENS_BOARD_Y_OFF", "SENS_BOARD_Z_OFF"]
 
+#: The IMU streams a calibration records, most preferred first. SCALED_IMU/2/3 carry each vehicle_imu's
+#: accel and gyro through the chain below and the driver's raw mag; HIGHRES_IMU has the EKF's bias
+#: estimates subtracted, which nothing on the link tells (autopilot_facts.md §4.4), so it is never used.
+IMU_STREAMS = ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+NOT_INVERTIBLE = {"HIGHRES_IMU": "its accel and gyro have the EKF's bias estimates subtracted"}
+
+#: PX4's simulator hands accel 0 and gyro 0 to the drivers as a simulated FIFO of int16 samples, each a C
+#: float->int16 conversion, so truncated toward zero, at these steps (SimulatorMavlink.cpp: ACCEL_FIFO_SCALE
+#: = g/2048, GYRO_FIFO_SCALE = radians(2000/32768)); it names them by device id: bus type SIMULATION (4), bus 1,
+#: devtype DRV_IMU_DEVTYPE_SIM (0x14). The steps are undone before the fit like the message's own (fitting.to_raw).
+SIMULATED_FIFO_STEP = {"acc": 9.80665 / 2048, "gyro": np.radians(2000 / 32768)}
+_SIM_FIFO_DEVICE = (4, 1, 0x14)
+
 #: Tagged @reboot_required (autopilot_facts.md §4.2-4.3); calibration values reload live.
 REBOOT_REQUIRED = {"SENS_BOARD_ROT", "IMU_GYRO_CAL_EN", "MBE_ENABLE"}
 
@@ -135,6 +148,32 @@ def chain(params: Params, sensor: str, instance: int) -> Affine3:
     return Affine3(a, -a @ vector(params, offset_names(sensor, instance)))
 
 
+def driver_step(params: Params, sensor: str, stream_instance: int) -> float:
+    """The step of a truncation toward zero the driver applies before the calibration chain (0: none)."""
+    if sensor not in SIMULATED_FIFO_STEP:
+        return 0.0
+    device = int(params.get(id_name(sensor, storage_instance(params, sensor, stream_instance)), 0))
+    if (device & 0x7, (device >> 3) & 0x1F, (device >> 16) & 0xFF) != _SIM_FIFO_DEVICE:
+        return 0.0
+    return float(SIMULATED_FIFO_STEP[sensor])
+
+
+def stream_chain(params: Params, sensor: str, stream_instance: int, source: str) -> Affine3:
+    """What turns raw data into the numbers ``source`` carries; SCALED_IMUn's mag is the raw driver output."""
+    if source in NOT_INVERTIBLE:
+        raise InputError(f"PX4's {source} cannot be inverted: {NOT_INVERTIBLE[source]}; record SCALED_IMU instead")
+    if sensor == "mag":
+        return Affine3()
+    return chain(params, sensor, storage_instance(params, sensor, stream_instance))
+
+
+def self_learned(params: Params) -> list[str]:
+    """What PX4 writes on its own while the vehicle stands still: with IMU_GYRO_CAL_EN the gyro offsets."""
+    if params.get("IMU_GYRO_CAL_EN", 0) != 1:
+        return []
+    return [n for i in instances(params, "gyro") for n in offset_names("gyro", i)]
+
+
 def neutral(params: Params) -> dict[str, float]:
     """Identity calibration (autopilot_facts.md §4.4), with the learners that would overwrite it off."""
     values: dict[str, float] = {"SENS_BOARD_ROT": 0.0} | {n: 0.0 for n in LEVEL_NAMES}
@@ -183,18 +222,11 @@ def save_commands(changed: list[str]) -> list[tuple[str, tuple[float, ...], str]
 
 def learner_notes(merged: Params, changed: list[str]) -> list[str]:
     if merged.get("IMU_GYRO_CAL_EN") == 1 and any(n.startswith("CAL_GYRO") for n in changed):
-        return ["IMU_GYRO_CAL_EN=1: PX4 re-learns the gyro offsets while still (set 0 to keep these)"]
+        return [
+            "IMU_GYRO_CAL_EN=1: PX4 keeps learning the gyro offsets while still and replaces these where they "
+            "drift by more than 0.01 rad/s"
+        ]
     return []
-
-
-def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:
-    """PX4's SCALED_IMUn mag fields are the raw driver output (autopilot_facts.md §4.4), and its
-    HIGHRES_IMU has the EKF's bias estimates subtracted, so it cannot be inverted."""
-    if source == "HIGHRES_IMU":
-        raise InputError("PX4's HIGHRES_IMU has the EKF bias estimates subtracted: invert SCALED_IMU data instead")
-    if sensor == "mag":
-        return Affine3()
-    return chain(params, sensor, storage_instance(params, sensor, instance))
 
 
 # -- holding a fit (mavcal.params.projection) ---------------------------------------------------
@@ -255,9 +287,12 @@ class PX4:
     sensors = SENSORS
     max_instances = MAX_INSTANCES
     param_encoding = "bytewise"
-    imu_sources = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "HIGHRES_IMU")
+    imu_sources = IMU_STREAMS
     param_files = ("px4.params",)  # QGroundControl's
-    boot_learners = ("IMU_GYRO_CAL_EN",)
+    #: none to switch off: gyro_calibration (IMU_GYRO_CAL_EN) replaces offsets only where the still mean differs
+    #: by more than 0.01 rad/s (Gyroscope::set_offset), so good ones stay, and the switch acts only at the boot
+    #: that PX4 SITL refuses over MAVLink; what it learns meanwhile is read per phase (self_learned)
+    boot_learners = ()
     started_params = ()  # not measured on PX4: nothing to wait for
     rules = RULES
 
@@ -268,6 +303,8 @@ class PX4:
     storage_instance = staticmethod(storage_instance)
     chain = staticmethod(chain)
     stream_chain = staticmethod(stream_chain)
+    driver_step = staticmethod(driver_step)
+    self_learned = staticmethod(self_learned)
     neutral = staticmethod(neutral)
     needs_reboot = staticmethod(needs_reboot)
     reboot_settles = staticmethod(reboot_settles)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from mavcal.errors import LinkError, MavcalError, ParamError, UserAbort
+from mavcal.errors import LinkError, MavcalError, ParamError, RebootRefused, UserAbort
 from mavcal.params import files
 from mavcal.params.autopilot import Autopilot, autopilot
 from mavcal.params.neutral import neutral_plan
@@ -209,7 +209,10 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
             continue
         del pending[name]
     if any(ap.needs_reboot(n) for n in values):
-        vehicle.reboot(timeout=max(timeout, 30.0))
+        try:
+            vehicle.reboot(timeout=max(timeout, 30.0))
+        except RebootRefused:
+            pass  # it did not reboot for the upload either: the new values never acted, the old ones will
     _read_back(vehicle, values)
     return list(values)
 

@@ -33,13 +33,14 @@ class Phase:
     compass: dict[int, CompassTiming] = field(default_factory=dict)  #: how the firmware sampled each compass
 
 
-def load_phase(bundle: Path, name: str) -> Phase:
+def load_phase(bundle: Path, name: str, sources: tuple[str, ...]) -> Phase:
+    """``sources``: the IMU messages the series may come from, most preferred first (the firmware's choice)."""
     from mavcal.mavlink_bridge import replay
 
     tlog, rig_path = bundle / f"{name}.tlog", bundle / f"rig_{name}.npz"
     if not tlog.exists() or not rig_path.exists():
         raise InputError(f"{bundle}: the {name} phase is missing ({tlog.name} and {rig_path.name} are needed)")
-    rep = replay(tlog)
+    rep = replay(tlog, sources=sources)
     series = {}
     for sensor in SENSORS:
         for instance in range(3):

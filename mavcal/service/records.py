@@ -72,6 +72,8 @@ class CalibrationRecord:
     upload: dict[str, Any] | None = None  #: changed, rebooted, post_steps, notes
     noise: dict[str, Any] = field(default_factory=dict)
     rig: dict[str, Any] | None = None  #: the rig's own errors as it calibrated itself (mavcal.calib.rig_model)
+    #: per phase, the values the firmware wrote itself (PX4's gyro learner), read before the phase began
+    learned_by_firmware: dict[str, dict[str, float]] = field(default_factory=dict)
     outcome: dict[str, Any] | None = None  #: exit_code, error, phase
     extras: dict[str, Any] = field(default_factory=dict)
 

@@ -32,6 +32,7 @@ from mavcal.errors import (
     UserAbort,
     VerificationError,
 )
+from mavcal.params.values import f32
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import raw_recording
 from mavcal.service.inputs import Inputs, check_inputs
@@ -41,8 +42,11 @@ from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecor
 
 Progress = Callable[[dict], None]
 
-#: streams recorded in every phase, in Hz (HIGHRES_IMU gives float accel/gyro for the primary IMU)
-RATES = {"HIGHRES_IMU": 100, "RAW_IMU": 100, "SCALED_IMU2": 100, "ATTITUDE": 50}
+#: the rate of each of the firmware's IMU streams (Autopilot.imu_sources) and of the attitude, Hz
+IMU_RATE_HZ = 100.0
+ATTITUDE_RATES = {"ATTITUDE": 50.0}
+#: FC seconds the session waits at most, after an upload, for the autopilot's own attitude to settle
+SETTLE_LIMIT_S = 60.0
 #: host seconds without a heartbeat after which the FC counts as gone (ArduPilot sends one a second)
 LINK_TIMEOUT_S = 3.5
 
@@ -126,6 +130,8 @@ class _Session:
         self.emit = emit
         self.thresholds = {**DEFAULT_THRESHOLDS, **opts.thresholds}
         self.changed = False  #: any parameter written since the backup
+        self.in_force: dict[str, dict[str, float]] = {}  #: per phase, the parameters the vehicle applied
+        self.learned: dict[str, dict[str, float]] = {}  #: per phase, values the firmware changed on its own
         self.shortfalls: dict[str, list[str]] = {}
         self.convergence: dict[str, dict] = {}  #: per verify phase, the wait for the estimator before it
         self.started_after_s = 0.0
@@ -148,7 +154,7 @@ class _Session:
                     self._settle(vehicle, "verify_before")
                     before = self._record(vehicle, rig, verify, "verify_before")
                     calib = self._record(vehicle, rig, plan, "calibration")
-                    data = raw_recording(calib, self.flavour, self.backup)
+                    data = raw_recording(calib, self.flavour, self.in_force["calibration"])
                     fit = self._fit(calib, data)
                     projection = self._project(fit)
                     if self.opts.upload:
@@ -179,6 +185,11 @@ class _Session:
         if self.opts.expected_uid is not None and ident.uid != self.opts.expected_uid:
             raise LinkError(f"expected FC uid {self.opts.expected_uid:#x}, found {ident.uid:#x} on {self.opts.fc}")
         self.flavour = ident.autopilot
+        from mavcal.params.autopilot import autopilot
+
+        #: decided here, before the rig moves: the streams this firmware lets mavcal invert
+        self.sources = autopilot(self.flavour).imu_sources
+        self.rates = {**{m: IMU_RATE_HZ for m in self.sources}, **ATTITUDE_RATES}
         self.emit("backup")
         self.backup = vehicle.params.fetch_all()
         self.types = dict(vehicle.params.types)
@@ -210,11 +221,11 @@ class _Session:
 
     def _record(self, vehicle, rig, plan, name: str) -> Phase:
         self.emit(name, segment=0, segments=len(plan.segments))
-        rec = vehicle.record(RATES, tlog=self.bundle / f"{name}.tlog")
+        self._read_in_force(vehicle, name)
+        rec = vehicle.record(self.rates, tlog=self.bundle / f"{name}.tlog")
         try:
-            if not _has_imu(rec):
-                report = "; ".join(str(s) for s in rec.rate_report() if not s.ok)
-                raise LinkError(f"the FC sent no IMU data after the stream requests ({report or 'no answer'})")
+            if not _has_imu(rec):  # before the rig moves
+                raise LinkError(self._no_usable_stream(rec))
 
             def on_progress(event: dict) -> None:
                 rest = {k: v for k, v in event.items() if k not in ("phase", "samples")}
@@ -232,13 +243,41 @@ class _Session:
         finally:
             rec.stop()
         save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
-        return load_phase(self.bundle, name)
+        return load_phase(self.bundle, name, self.sources)
+
+    def _read_in_force(self, vehicle, phase: str) -> None:
+        """The parameters in force for a phase: the backup (and the upload), with the values the firmware
+        writes on its own read afresh (PX4's online gyro calibration saves CAL_GYROn_*OFF whenever the
+        vehicle has stood still long enough: before the session, while the fit runs, ...)."""
+        from mavcal.params.autopilot import autopilot
+
+        known = {**self.backup, **(self.result.params if self.changed else {})}
+        names = autopilot(self.flavour).self_learned(known)
+        learned = vehicle.params.get_many(names) if names else {}
+        self.in_force[phase] = {**known, **learned}
+        moved = {n: v for n, v in learned.items() if f32(v) != f32(known[n])}
+        if moved:
+            self.learned[phase] = moved
+            self.result.calibration.learned_by_firmware[phase] = moved
+
+    def _no_usable_stream(self, rec) -> str:
+        from mavcal.mavlink_bridge.streams import IMU_MESSAGES
+
+        asked = "/".join(self.sources)
+        report = "; ".join(str(s) for s in rec.rate_report() if not s.ok) or "no answer"
+        unusable = [m for m in rec.received_types() if m not in self.sources and m in IMU_MESSAGES]
+        why = f"; it does send {', '.join(unusable)}, which mavcal cannot invert on {self.flavour}" if unusable else ""
+        return (
+            f"the FC sent none of the IMU streams mavcal can use on {self.flavour} ({asked}){why}; "
+            f"nothing was moved or changed ({report})"
+        )
 
     def _fit(self, phase: Phase, data: Recording):
         self.emit("fit")
         fit = fit_phase(data, self.opts, self.rig_config)
         self.result.calibration = calibration_json(fit, self.flavour, phase)
         self.result.calibration.stream_shortfalls = self.shortfalls
+        self.result.calibration.learned_by_firmware = self.learned
         write_json(self.bundle / "calibration.json", self.result.calibration)
         return fit
 
@@ -252,7 +291,8 @@ class _Session:
         try:
             projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
             # the boot-time gyro learners, left on, overwrite the uploaded gyro offsets at the next boot
-            # (and an upload that needs a reboot could never read its own offsets back)
+            # (and an upload that needs a reboot could never read its own offsets back); PX4 has none to
+            # switch off (params.px4.PX4.boot_learners)
             keep = {n: 0.0 for n in ap.boot_learners if n in self.backup and ("gyro", 0) in fit.fits}
             projection = replace(projection, values={**projection.values, **keep})
             validate(self.flavour, projection.values, self.backup)
@@ -334,8 +374,9 @@ class _Session:
         noise = noise_reports(data)
         self.result.calibration.noise = {k: r.to_dict() for k, r in noise.items()}
         write_json(self.bundle / "calibration.json", self.result.calibration)
-        held = {**self.backup, **projection.values} if self.opts.upload else None
-        verification, checks = verify(fit, before, after, self.flavour, self.backup, held, noise, self.opts.gravity)
+        held = self.in_force["verify_after"] if self.opts.upload else None
+        before_params = self.in_force["verify_before"]
+        verification, checks = verify(fit, before, after, self.flavour, before_params, held, noise, self.opts.gravity)
         verification["convergence"] = self.convergence
         self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
@@ -388,6 +429,7 @@ def calibration_json(fit, flavour: str, phase: Phase) -> CalibrationRecord:
 def refit(session: Path) -> Path:
     """`mavcal fit SESSION`: the calibration phase refitted from the bundle's own recordings."""
     from mavcal.params import AUTOPILOT_NAMES, files
+    from mavcal.params.autopilot import autopilot as autopilot_of
     from mavcal.service.bundle import read_table
 
     manifest = read_table(session / "manifest.json")
@@ -396,16 +438,18 @@ def refit(session: Path) -> Path:
     fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
     opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
     autopilot = manifest.table("identity").get("autopilot", str, choices=AUTOPILOT_NAMES)
-    phase = load_phase(session, "calibration")
+    phase = load_phase(session, "calibration", autopilot_of(autopilot).imu_sources)
     from mavcal.rig import config as rig_config
 
     if "rig_config" not in manifest:
         raise manifest.fail("rig_config: missing")
     rig = rig_config.from_dict(manifest.table("rig_config").data, source=f"{session / 'manifest.json'}: rig_config")
-    fit = fit_phase(raw_recording(phase, autopilot, backup), opts, rig)
+    old = CalibrationRecord.read(session / "calibration.json") if (session / "calibration.json").exists() else None
+    in_force = {**backup, **(old.learned_by_firmware.get("calibration", {}) if old else {})}
+    fit = fit_phase(raw_recording(phase, autopilot, in_force), opts, rig)
     calibration = calibration_json(fit, autopilot, phase)
-    if (session / "calibration.json").exists():
-        old = CalibrationRecord.read(session / "calibration.json")
+    if old is not None:
         calibration.projection, calibration.upload = old.projection, old.upload
+        calibration.learned_by_firmware = old.learned_by_firmware
     write_json(session / "calibration.json", calibration)
     return session / "calibration.json"

@@ -18,6 +18,7 @@ from mavcal.calib.attitude import AttitudeCheck, AttitudeSettings, check_attitud
 from mavcal.calib.ekf import FilterSettings
 from mavcal.conventions.frames import G0
 from mavcal.errors import InputError
+from mavcal.params.autopilot import autopilot
 from mavcal.service.fitting import to_raw
 from mavcal.service.phase import Phase
 
@@ -27,15 +28,18 @@ def ekf_check(
 ) -> AttitudeCheck:
     """mavcal's EKF over the phase's primary IMU and compass, scored per maneuver.
 
-    With ``fit`` None the sensors are used as the FC sent them; with a fit they are first taken back to raw
-    through the exact inverse of the chain ``params`` describe, then calibrated with the full fit.
+    The sensors are first taken back to raw through the exact inverse of each stream's chain, then
+    calibrated: with ``fit`` None by the chain ``params`` describe (the sensors as the autopilot holds them:
+    what the FC sent, except where a stream carries raw data, as PX4's SCALED_IMU mag), else by the full fit.
     """
     series = {k: phase.series.get((k, 0)) for k in ("acc", "gyro", "mag")}
     if any(s is None for s in series.values()):
         raise InputError(f"{phase.name}: the EKF check needs the primary accelerometer, gyroscope and compass")
-    calibration = {}
-    if fit is not None:
-        series = {k: to_raw(s, flavour, params) for k, s in series.items()}
+    series = {k: to_raw(s, flavour, params) for k, s in series.items()}
+    if fit is None:
+        ap = autopilot(flavour)
+        calibration = {k: ap.chain(params, k, ap.storage_instance(params, k, 0)) for k in series}
+    else:
         calibration = {k: f.affine for k in series if (f := fit.get(k, 0)) is not None}
     settings = AttitudeSettings(filter=FilterSettings(gravity=gravity))
     return check_attitude(
