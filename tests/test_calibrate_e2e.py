@@ -1,9 +1,10 @@
-"""`mavcal demo` end to end against the virtual bench (started by the command itself), checked against
-the bench's truth file (tests may read it; the client never does)."""
+"""`mavcal demo` end to end against the virtual bench, for each firmware flavour, checked against the bench's
+truth file (tests may read it; the client never does) and against what the vehicle holds afterwards."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -14,11 +15,21 @@ import numpy as np
 import pytest
 
 from mavcal.conventions.sensor_model import Affine3
+from mavcal.mavlink_bridge import connect
+from mavcal.params import files
+from tests.simbench import run_bench
+
+FLAVOURS = ("ardupilot", "px4")
+#: the bench's clock speed-up (lower it on a loaded machine: the servo bus falls behind first)
+SPEEDUP = float(os.environ.get("MAVCAL_TEST_SPEEDUP", "5"))
 
 
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory) -> tuple[Path, dict, int]:
-    tmp = tmp_path_factory.mktemp("demo")
+@pytest.fixture(scope="module", params=FLAVOURS)
+def demo(request, tmp_path_factory) -> tuple[Path, dict, int, dict[str, float]]:
+    """What `mavcal demo --flavour F` does (the bench as its own process, then `mavcal calibrate` on it), with
+    the bench kept running afterwards to read back what stays on the vehicle."""
+    flavour = request.param
+    tmp = tmp_path_factory.mktemp(f"demo-{flavour}")
     truth = tmp / "truth.toml"
     truth.write_text(
         subprocess.run(
@@ -29,32 +40,23 @@ def demo(tmp_path_factory) -> tuple[Path, dict, int]:
         ).stdout
     )
     out = tmp / "session"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "mavcal",
-            "demo",
-            "--truth",
-            str(truth),
-            "--speedup",
-            "5",
-            "--out",
-            str(out),
-            "--json",
-            "--field-intensity",
-            str(tomllib.loads(truth.read_text())["earth"]["field_intensity"]),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    field = str(tomllib.loads(truth.read_text())["earth"]["field_intensity"])
+    with run_bench(truth=truth, speedup=min(SPEEDUP, 5), flavour=flavour) as bench:
+        proc = subprocess.run(
+            [sys.executable, "-m", "mavcal", "calibrate", "--fc", bench.fc, "--rig", bench.serial]
+            + ["--out", str(out), "--json", "--field-intensity", field],
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+        with connect(bench.fc, timeout=30) as vehicle:
+            held = vehicle.params.fetch_all()
     assert "Traceback" not in proc.stderr, proc.stderr
-    return out, tomllib.loads(truth.read_text()), proc.returncode
+    return out, tomllib.loads(truth.read_text()), proc.returncode, held
 
 
 def test_demo_passes_with_a_complete_bundle(demo):
-    out, _, code = demo
+    out, _, code, _ = demo
     result = json.loads((out / "result.json").read_text())
     assert code == result["exit_code"]
     assert code == 0, result["error"]
@@ -62,6 +64,19 @@ def test_demo_passes_with_a_complete_bundle(demo):
     for name in ("manifest.json", "verify_before.tlog", "calibration.tlog", "rig_calibration.npz"):
         assert (out / name).exists(), name
     assert list((out / "params").glob("backup-*.params"))
+    export = "px4.params" if result["identity"]["autopilot"] == "px4" else "ardupilot.param"
+    assert files.read(out / "params" / export).values.keys() == result["params"].keys()
+
+
+def test_the_vehicle_keeps_the_projection_and_nothing_else_changed(demo):
+    out, _, code, held = demo
+    assert code == 0
+    uploaded = json.loads((out / "calibration.json").read_text())["projection"]["values"]
+    backup = files.read(next((out / "params").glob("backup-*.params"))).values
+    expected = {**backup, **uploaded}
+    assert {n: files.format_value(v) for n, v in held.items() if n in expected} == {
+        n: files.format_value(v) for n, v in expected.items() if n in held
+    }
 
 
 def _truth_of(truth: dict, sensor: str, instance: int) -> Affine3:
@@ -75,7 +90,7 @@ def _truth_of(truth: dict, sensor: str, instance: int) -> Affine3:
 
 @pytest.mark.parametrize("sensor", ["acc", "gyro", "mag"])
 def test_primary_sensor_fits_within_three_sigma_of_the_truth(demo, sensor):
-    out, truth, code = demo
+    out, truth, code, _ = demo
     if code == 5:
         pytest.fail(f"fit failed: {json.loads((out / 'result.json').read_text())['error']}")
     fit = json.loads((out / "calibration.json").read_text())["sensors"][f"{sensor}0"]
@@ -86,7 +101,7 @@ def test_primary_sensor_fits_within_three_sigma_of_the_truth(demo, sensor):
 
 
 def test_refit_reproduces_calibration_json(demo):
-    out, _, code = demo
+    out, _, code, _ = demo
     if code == 5:
         pytest.fail("no calibration to refit")
     before = json.loads((out / "calibration.json").read_text())["sensors"]
@@ -110,7 +125,7 @@ class _Tags(HTMLParser):
 
 
 def test_report_is_html_with_embedded_plots(demo):
-    out, _, code = demo
+    out, _, code, _ = demo
     if code == 5:
         pytest.fail("no calibration to report")
     page = (out / "report.html").read_text()

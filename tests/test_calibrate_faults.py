@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import dynamixel_sdk as dxl
+import pytest
 
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
@@ -16,7 +17,8 @@ from tests.simbench import run_bench
 OUTAGE = (110.0, 170.0)  #: simulated seconds: inside the calibration plan (the verify phase before takes ~65 s)
 
 
-def test_link_lost_in_mid_plan_stops_the_rig_and_leaves_the_vehicle_as_it_was(tmp_path):
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_link_lost_in_mid_plan_stops_the_rig_and_leaves_the_vehicle_as_it_was(tmp_path, flavour):
     default = subprocess.run(
         [sys.executable, "-m", "mavcal", "sim", "--write-default-truth", "--seed", "3"],
         check=True,
@@ -27,7 +29,7 @@ def test_link_lost_in_mid_plan_stops_the_rig_and_leaves_the_vehicle_as_it_was(tm
     truth = tmp_path / "truth.toml"
     truth.write_text(default.replace("outage = []", f"outage = [{OUTAGE[0]}, {OUTAGE[1]}]"))
     out = tmp_path / "session"
-    with run_bench(truth=truth, speedup=5) as bench:
+    with run_bench(truth=truth, speedup=5, flavour=flavour) as bench:
         proc = subprocess.run(
             [
                 sys.executable,

@@ -16,6 +16,8 @@ from mavcal.mavlink_bridge import TlogWriter, decode_value, encode_value, load_s
 from mavcal.mavlink_bridge._mav import mavutil
 from mavcal.mavlink_bridge.params import check_value, encoding_from_capabilities, same_value
 from mavcal.mavlink_bridge.streams import SampleStore
+from mavcal.params import ardupilot as ardupilot_params
+from mavcal.params import px4 as px4_params
 
 INT32, UINT8, INT16, REAL32 = 6, 1, 4, 9
 
@@ -141,7 +143,7 @@ def test_int16_imu_messages_decode_to_si_with_their_quantum():
 
 def test_highres_is_preferred_and_its_microgauss_bug_undone():
     mav = _mav()
-    store = SampleStore("ardupilot")
+    store = SampleStore(tuple(ardupilot_params.IMU_STREAMS))
     raw = mav.raw_imu_encode(1000, 0, 0, -1000, 0, 0, 0, 200, 0, 400, 0, 0)
     high = mav.highres_imu_encode(1000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2e6, 0.0, 0.4e6, 0, 0, 0, 30, 0x1FF, 0)
     for msg in (raw, high):
@@ -151,10 +153,13 @@ def test_highres_is_preferred_and_its_microgauss_bug_undone():
     np.testing.assert_allclose(acc.xyz[0], [0.1, 0.2, -9.8], rtol=1e-6)
     np.testing.assert_allclose(store.series("mag").xyz[0], [0.2, 0.0, 0.4], rtol=1e-6)
     assert store.series("acc", source="RAW_IMU").source == "RAW_IMU"
-    px4 = SampleStore("px4")
+    px4 = SampleStore(tuple(px4_params.IMU_STREAMS))
     for msg in (mav.scaled_imu_encode(1, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0), high):
         px4.add(_wire(mav, msg), 1.0)
     assert px4.series("acc").source == "SCALED_IMU"  # PX4's HIGHRES_IMU has the EKF biases taken out
+    assert px4.sources("acc", 0) == ["SCALED_IMU"] and px4.received_types() == ["HIGHRES_IMU", "SCALED_IMU"]
+    with pytest.raises(InputError, match="not IMU messages: ATTITUDE"):
+        SampleStore(("SCALED_IMU", "ATTITUDE"))
 
 
 def test_an_all_zero_int16_triple_is_no_sample():

@@ -95,6 +95,22 @@ def test_px4_scaled_imu_mag_is_already_raw_and_highres_is_refused(px4_params):
         neutral.stream_chain("px4", px4_params, "acc", 0, source="HIGHRES_IMU")
 
 
+def test_px4s_simulated_fifo_steps_are_undone_for_its_first_imu_only(px4_params):
+    """SimulatorMavlink.cpp truncates accel 0 to g/2048 and gyro 0 to 2000/32768 deg/s toward zero; the device
+    id (bus type SIMULATION, bus 1, devtype 0x14) names them. Readings regain half a step away from zero,
+    tapered across the zero step; any other device, instance or sensor is left alone."""
+    assert px4_params["CAL_ACC0_ID"] == 1310988  # PX4 SITL's own accel 0
+    step = 9.80665 / 2048
+    assert px4.driver_step(px4_params, "acc", 0) == pytest.approx(step)
+    assert px4.driver_step(px4_params, "gyro", 0) == pytest.approx(np.radians(2000 / 32768))
+    assert px4.driver_step(px4_params, "acc", 1) == 0.0 and px4.driver_step(px4_params, "mag", 0) == 0.0
+    reported = np.array([[0.0, 0.25 * step, -9.8]])
+    raw = neutral.raw_from_reported("px4", px4_params, "acc", 0, reported)
+    np.testing.assert_allclose(raw, [[0.0, 0.375 * step, -9.8 - step / 2]], atol=1e-12)
+    px4_params["CAL_ACC0_ID"] = 2753028  # a real board's IMU on SPI
+    assert px4.driver_step(px4_params, "acc", 0) == 0.0
+
+
 def test_missing_and_invalid_parameters_are_named(ap_params):
     del ap_params["INS_ACCSCAL_Y"]
     with pytest.raises(InputError, match="INS_ACCSCAL_Y"):

@@ -47,9 +47,15 @@ class BoardSwapper:
     on the same UDP port and the same serial link path (V's own --state-dir keeps its parameters)."""
 
     def __init__(
-        self, workdir: Path, rigs: dict[str, tuple[int, Path]], truths: dict[str, Path], speedup: float = SPEEDUP
+        self,
+        workdir: Path,
+        rigs: dict[str, tuple[int, Path]],
+        truths: dict[str, Path],
+        speedup: float = SPEEDUP,
+        flavours: dict[str, str] | None = None,
     ) -> None:
         self.workdir, self.rigs, self.truths, self.speedup = workdir, rigs, truths, speedup
+        self.flavours = flavours or {}  #: vehicle -> firmware (ArduPilot unless named)
         self.mounted: dict[str, str] = {}  #: rig -> vehicle
         self._benches: dict[str, contextlib.ExitStack] = {}
         self._lock = threading.Lock()
@@ -66,6 +72,7 @@ class BoardSwapper:
                 run_bench(
                     truth=self.truths[vehicle],
                     speedup=self.speedup,
+                    flavour=self.flavours.get(vehicle, "ardupilot"),
                     port=port,
                     serial_link=link,
                     workdir=self.workdir / "state" / vehicle,

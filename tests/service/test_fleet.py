@@ -53,9 +53,10 @@ def check_results(store: Store, batch: str, truths: dict[str, dict]) -> None:
 
 
 @pytest.mark.timeout(900)
-def test_two_rigs_run_side_by_side(tmp_path):
+def test_two_rigs_run_side_by_side_with_an_ardupilot_and_a_px4_vehicle(tmp_path):
     rigs = {name: (free_udp_port(), tmp_path / f"{name}.pty") for name in ("rig-a", "rig-b")}
     seeds = {"quad-a": 31, "quad-b": 32}
+    flavours = {"quad-a": "ardupilot", "quad-b": "px4"}
     truths = {v: write_truth(tmp_path, s) for v, s in seeds.items()}
     manifest_path = tmp_path / "line.toml"
     vehicles = [("quad-a", None), ("quad-b", truth_uid(truths["quad-b"][1]))]
@@ -63,12 +64,14 @@ def test_two_rigs_run_side_by_side(tmp_path):
     manifest = load_manifest(manifest_path)
     store = Store(manifest.batch.store)
     # two benches and two sessions at once: half the speed-up, or a 2-core machine falls behind and so do the fits
-    swapper = BoardSwapper(tmp_path, rigs, {v: p for v, (p, _) in truths.items()}, speedup=SPEEDUP / 2)
+    swapper = BoardSwapper(tmp_path, rigs, {v: p for v, (p, _) in truths.items()}, SPEEDUP / 2, flavours)
     try:
         outcomes = BatchRunner(manifest, store, operator=swapper).run()
     finally:
         swapper.close()
     assert sorted(o.rig for o in outcomes) == ["rig-a", "rig-b"]
+    found = {o.vehicle: store.session(o.session_id)["identity"]["autopilot"] for o in outcomes}
+    assert found == flavours
     check_results(store, "line", {v: t for v, (_, t) in truths.items()})
     a, b = (store.session(o.session_id) for o in outcomes)
     assert a["started_at"] < b["finished_at"] and b["started_at"] < a["finished_at"]  # they overlapped

@@ -63,7 +63,8 @@ def test_identifies_as_px4_with_bytewise_params(px4):
     assert version.flight_sw_version >> 8 == (1 << 16) | (15 << 8) | 4
     device = param_read(conn, "CAL_ACC0_ID")
     assert device.param_type == INT32 and as_int(device.param_value) == truth.imu[0].accel_id
-    assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 50) == mavlink.MAV_RESULT_DENIED  # no RAW_IMU stream
+    assert set_rate(conn, mavlink.MAVLINK_MSG_ID_RAW_IMU, 50) == mavlink.MAV_RESULT_FAILED  # as PX4 SITL answers
+    assert set_rate(conn, mavlink.MAVLINK_MSG_ID_SCALED_IMU3, 50) == mavlink.MAV_RESULT_ACCEPTED  # never sent
 
 
 def test_a_type_mismatch_gets_no_reply(px4):
@@ -94,3 +95,24 @@ def test_scaled_imu_mag_is_raw_and_highres_mag_calibrated(px4):
     scaled2, highres2 = settled(conn, "SCALED_IMU"), settled(conn, "HIGHRES_IMU")
     assert scaled2.xmag == scaled.xmag
     assert highres2.xmag - highres.xmag == pytest.approx(-0.1, abs=1e-6)
+
+
+def test_reboot_is_denied_as_on_px4_sitl_and_the_link_stays_up(px4):
+    _, conn = px4
+    assert command(conn, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == mavlink.MAV_RESULT_DENIED
+    assert wait_for(conn, "HEARTBEAT", timeout=2.0) is not None
+
+
+def test_px4_learns_the_gyro_offsets_itself_after_standing_still(tmp_path):
+    """gyro_calibration: more than 5000 still samples (12.5 s at 400 Hz) and 10 s after the last parameter
+    change, the still mean becomes CAL_GYRO0_*OFF where it differs by more than 0.01 rad/s; announced."""
+    truth = Truth.ideal()
+    truth.imu[0].gyro_o = [0.02, -0.015, 0.0]
+    with run_bench(truth=write_truth(tmp_path, truth), speedup=SPEEDUP, flavour="px4") as bench:
+        conn = connect(bench)
+        learned = wait_for(conn, "PARAM_VALUE", lambda m: m.param_id == "CAL_GYRO0_XOFF", timeout=15.0)
+        assert learned is not None and learned.param_value == pytest.approx(0.02, abs=1e-6)
+        assert param_read(conn, "CAL_GYRO0_YOFF").param_value == pytest.approx(-0.015, abs=1e-6)
+        param_set(conn, "CAL_GYRO0_XOFF", 0.025, REAL32)  # within 0.01 rad/s of the still mean: kept
+        assert wait_for(conn, "PARAM_VALUE", lambda m: m.param_id == "CAL_GYRO0_XOFF", timeout=6.0) is None
+        assert param_read(conn, "CAL_GYRO0_XOFF").param_value == pytest.approx(0.025, abs=1e-6)
