@@ -36,6 +36,8 @@ from mavcal.samples import Series
 
 #: a pair of readings counts as "in motion" for the latency fit above this mean rate, rad/s
 MOTION_RATE = np.deg2rad(5.0)
+#: the latencies searched reach at least this far (s), whatever the read period
+LATENCY_SPAN_S = 0.05
 #: at least this many moving pairs are needed to measure the latency
 MIN_MOVING_PAIRS = 20
 #: how far the compass may lead the gyro (s): only by the gyro's own low-pass delay (20 Hz: 11 ms)
@@ -163,7 +165,8 @@ def _averaging_latency(
         return float(np.sum((lhs - regressors @ hard_iron) ** 2) / moving.sum())
 
     step = max(period / 40, 1e-3)
-    shifts = np.arange(-MAX_LEAD_S, 1.5 * period + step / 2, step)
+    # at least LATENCY_SPAN_S: PX4 SITL's SCALED_IMU mag lags its gyro by ~20 ms while read every 7 ms
+    shifts = np.arange(-MAX_LEAD_S, max(1.5 * period, LATENCY_SPAN_S) + step / 2, step)
     costs = [cost(float(s)) for s in shifts]
     if any(c is None for c in costs):
         return fallback, False
