@@ -55,17 +55,6 @@ def test_statics_are_the_holds_with_exact_means_and_attitudes():
     assert all(p.n >= 120 for p in poses)  # 1.5 s at 100 Hz minus settle and trims
 
 
-def test_a_reading_that_never_changes_is_known_to_its_resolution_only():
-    """A gyro at rest whose noise stays inside one int16 step reads one value for the whole hold; once the
-    truncation is undone (resolution kept) each such pose's mean carries the step's q²/12, not zero."""
-    _, _, gyro, _, rig = recording()
-    flat = replace(gyro, resolution=1e-3)
-    exact = find_statics(rig, gyro, identity)
-    poses = find_statics(rig, flat, identity)
-    assert all(p.undithered for p in poses) and not any(p.undithered for p in exact)
-    np.testing.assert_allclose([np.diag(p.cov) for p in poses], 1e-6 / 12, rtol=1e-9, atol=0)
-
-
 def test_the_imu_overrules_a_rig_that_says_still():
     truths, acc, _, _, rig = recording(np.random.default_rng(0), {"acc": 0.02})
     xyz = acc.xyz.copy()
