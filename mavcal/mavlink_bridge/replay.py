@@ -41,6 +41,10 @@ class Replay:
     def attitude(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self._store.attitude()
 
+    def param_values(self) -> list[tuple[float, str, float]]:
+        """(t_host, name, value) of every float PARAM_VALUE the vehicle sent while recording."""
+        return list(self._store.param_values)
+
     def lost(self) -> dict[str, int]:
         return {"link": self._store.link_lost, **self._store.missing_samples()}
 

@@ -17,6 +17,7 @@ from mavcal.errors import InputError
 from mavcal.samples import Series
 
 SENSORS = ("acc", "gyro", "mag")
+_REAL32 = 9  #: MAV_PARAM_TYPE_REAL32: a float parameter reads the same in either wire encoding
 IMU_MESSAGES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 ATTITUDE_MESSAGES = ("ATTITUDE", "ATTITUDE_QUATERNION")
 _SCALED_INSTANCE = {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}
@@ -97,6 +98,8 @@ class SampleStore:
         self.link_lost = 0  #: packets missing from the vehicle's sequence numbers
         self.duplicates = 0  #: packets received twice in a row (dropped)
         self.received: dict[str, int] = {}
+        #: (t_host, name, value) of every REAL32 PARAM_VALUE: what the firmware changed while recording
+        self.param_values: list[tuple[float, str, float]] = []
 
     def add(self, msg, t_host: float) -> None:
         if not self._count_sequence(msg):
@@ -117,6 +120,9 @@ class SampleStore:
                 for bit in range(3):
                     if valid >> bit & 1:
                         counts[bit] += 1
+            return
+        if mtype == "PARAM_VALUE" and msg.param_type == _REAL32:
+            self.param_values.append((t_host, _param_id(msg.param_id), float(msg.param_value)))
             return
         if mtype == "ATTITUDE":
             row = (msg.time_boot_ms * MS, t_host, msg.roll, msg.pitch, msg.yaw)
@@ -227,6 +233,12 @@ class SampleStore:
         for name, t_fc in items:
             out[name] = _gap_count(t_fc)
         return out
+
+
+def _param_id(param_id) -> str:
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\0", 1)[0]
 
 
 def _gap_count(t_fc: np.ndarray) -> int:

@@ -31,6 +31,8 @@ class Phase:
     rig: RigLog  #: with t_fc set: its samples on the FC's clock
     lost: dict[str, int]
     compass: dict[int, CompassTiming] = field(default_factory=dict)  #: how the firmware sampled each compass
+    #: (t_host, name, value) of the float parameters the vehicle announced during the phase (PX4's gyro learner)
+    param_values: list[tuple[float, str, float]] = field(default_factory=list)
 
 
 def load_phase(bundle: Path, name: str, sources: tuple[str, ...]) -> Phase:
@@ -54,4 +56,4 @@ def load_phase(bundle: Path, name: str, sources: tuple[str, ...]) -> Phase:
             gyro = series.get(("gyro", instance), series.get(("gyro", 0)))
             series[(sensor, instance)], compass[instance] = fresh_compass(s, gyro)
     rig = align_rig(load_rig_log(rig_path), series[("acc", 0)], series.get(("gyro", 0)))
-    return Phase(name, series, rep.attitude(), rig, rep.lost(), compass)
+    return Phase(name, series, rep.attitude(), rig, rep.lost(), compass, rep.param_values())

@@ -35,7 +35,7 @@ def ekf_check(
     series = {k: phase.series.get((k, 0)) for k in ("acc", "gyro", "mag")}
     if any(s is None for s in series.values()):
         raise InputError(f"{phase.name}: the EKF check needs the primary accelerometer, gyroscope and compass")
-    series = {k: to_raw(s, flavour, params) for k, s in series.items()}
+    series = {k: to_raw(s, flavour, params, phase.param_values) for k, s in series.items()}
     if fit is None:
         ap = autopilot(flavour)
         calibration = {k: ap.chain(params, k, ap.storage_instance(params, k, 0)) for k in series}
