@@ -45,8 +45,6 @@ Progress = Callable[[dict], None]
 #: the rate of each of the firmware's IMU streams (Autopilot.imu_sources) and of the attitude, Hz
 IMU_RATE_HZ = 100.0
 ATTITUDE_RATES = {"ATTITUDE": 50.0}
-#: FC seconds the session waits at most, after an upload, for the autopilot's own attitude to settle
-SETTLE_LIMIT_S = 60.0
 #: host seconds without a heartbeat after which the FC counts as gone (both send one a second of FC time;
 #: PX4 SITL in lockstep on a loaded 2-core machine was seen silent for 3.6 s, the bench for 5.2 s)
 LINK_TIMEOUT_S = 8.0
