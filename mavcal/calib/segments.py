@@ -225,7 +225,8 @@ def find_statics(
     variances = [_windowed_variance(xyz[sel], window) for _, sel, _ in candidates]
     baseline = float(np.median([np.median(v) for v in variances]))
     # noise-free or int16-flat data: allow rounding-level variance and a quantisation step's worth
-    floor = 3 * (series.quantum**2 / 12) + 1e-12 * float(np.median(np.sum(xyz**2, axis=1)))
+    step = max(series.quantum, series.resolution)  # a raw series keeps its step as resolution
+    floor = 3 * (step**2 / 12) + 1e-12 * float(np.median(np.sum(xyz**2, axis=1)))
     poses = []
     for (index, sel, rig_sel), var in zip(candidates, variances, strict=True):
         keep = sel[_longest_true(var <= variance_factor * baseline + floor)]

@@ -432,7 +432,7 @@ def refit(session: Path) -> Path:
     from mavcal.service.bundle import read_table
 
     manifest = read_table(session / "manifest.json")
-    backup = files.read(session / Path(manifest.get("backup", str)).name).values
+    backup = files.read(session / "params" / Path(manifest.get("backup", str)).name).values  # written by write_backup
     options = manifest.table("options")
     fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
     opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
