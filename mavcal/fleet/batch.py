@@ -11,9 +11,12 @@ manifest again resumes where it stopped and never redoes a finished vehicle.
 from __future__ import annotations
 
 import json
+import os
+import socket
 import threading
 import time
 import traceback
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -22,7 +25,7 @@ from typing import Any
 
 from mavcal.errors import InputError, LinkError, MavcalError, UserAbort
 from mavcal.fleet.manifest import Manifest, RigSpec, VehicleSpec
-from mavcal.fleet.store import DONE, FAILED, PENDING, RUNNING, Store
+from mavcal.fleet.store import CLAIM_LEASE_S, DONE, FAILED, PENDING, RUNNING, Store
 from mavcal.service.options import CalibrateOptions
 
 Operator = Callable[[RigSpec, VehicleSpec], None]  #: "mount this vehicle on this rig" (may block)
@@ -141,6 +144,8 @@ class BatchRunner:
         self._outcomes: dict[str, VehicleOutcome] = {}
         self._handled: set[int] = set()
         self._interrupted: dict[str, Path] = {}  #: vehicle -> bundle of a session the batch was killed in
+        #: this process in the store's claims (another `fleet run` on the same store skips what it holds)
+        self.owner = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
     # -- public ------------------------------------------------------------------------------------
 
@@ -155,10 +160,14 @@ class BatchRunner:
         ]
         for thread in threads:
             thread.start()
+        renewed = time.monotonic()
         try:
             for thread in threads:
                 while thread.is_alive():
                     thread.join(0.2)
+                    if time.monotonic() - renewed > CLAIM_LEASE_S / 6:  # host time: the lease is host time
+                        self.store.renew_claims(self.owner)
+                        renewed = time.monotonic()
         except KeyboardInterrupt:
             self.stop.set()
             for thread in threads:
@@ -172,12 +181,23 @@ class BatchRunner:
 
     def _plan(self) -> None:
         """Read the batch state: skip finished vehicles, reopen interrupted ones."""
+        elsewhere = self.store.held_elsewhere(self.batch, self.owner)  # before the entries: what it holds stays
         entries = self.store.batch_entries(self.batch)
         sessions = {s["id"]: s for s in self.store.sessions(batch=self.batch)}
+        for vehicle, holder in list(elsewhere.items()):
+            if _dead_here(holder):  # a killed `fleet run` on this host: its claims need not wait out the lease
+                self.store.release(self.batch, vehicle, holder)
+                del elsewhere[vehicle]
         for vehicle in self.manifest.vehicles:
             entry = entries.get(vehicle.name)
             status = entry["status"] if entry else PENDING
             session = sessions.get(entry["session_id"]) if entry and entry["session_id"] else None
+            if vehicle.name in elsewhere:  # another `fleet run` is calibrating it right now
+                self._outcomes[vehicle.name] = VehicleOutcome(
+                    vehicle.name, entry["rig"] if entry else vehicle.rig, PENDING,
+                    error="being calibrated by another fleet run on this store",
+                )  # fmt: skip
+                continue
             if status == RUNNING and session is not None:
                 self.store.abandon_session(session["id"], "interrupted: the batch stopped during this session")
                 if session["bundle"]:
@@ -188,7 +208,7 @@ class BatchRunner:
                 if session and session["uid"] is not None:
                     self._handled.add(session["uid"])
             else:
-                self.store.set_entry(self.batch, vehicle.name, PENDING)
+                self.store.set_entry(self.batch, vehicle.name, PENDING, expect=status)
                 self._outcomes[vehicle.name] = VehicleOutcome(vehicle.name, vehicle.rig, PENDING)
                 self._queue.append(vehicle)
 
@@ -197,14 +217,24 @@ class BatchRunner:
         return vehicle.rig is None or vehicle.rig == rig.name
 
     def _claim(self, rig: RigSpec) -> VehicleSpec | None:
-        """The next vehicle for this rig: pinned vehicles first, then whichever unpinned one is next."""
+        """The next vehicle for this rig: pinned vehicles first, then whichever unpinned one is next; each
+        taken in the store too (Store.claim), so a vehicle another process took meanwhile is passed over."""
         with self._lock:
             for pinned_only in (True, False):
-                for vehicle in self._queue:
+                for vehicle in list(self._queue):
                     if (vehicle.rig == rig.name) if pinned_only else vehicle.rig is None:
                         self._queue.remove(vehicle)
-                        return vehicle
+                        if self.store.claim(self.batch, vehicle.name, self.owner):
+                            return vehicle
+                        self._outcomes[vehicle.name] = self._taken_elsewhere(vehicle)
         return None
+
+    def _taken_elsewhere(self, vehicle: VehicleSpec) -> VehicleOutcome:
+        entry = self.store.batch_entries(self.batch).get(vehicle.name) or {}
+        session = self.store.session(entry["session_id"]) if entry.get("session_id") else None
+        if entry.get("status") in (DONE, FAILED) and session is not None:
+            return _outcome(vehicle.name, entry.get("rig"), entry["status"], session, resumed=True)
+        return VehicleOutcome(vehicle.name, entry.get("rig"), PENDING, error="taken by another fleet run")
 
     def _worker_guard(self, rig: RigSpec, errors: list[BaseException]) -> None:
         try:
@@ -220,7 +250,10 @@ class BatchRunner:
             vehicle = self._claim(rig)
             if vehicle is None:
                 return
-            self._outcomes[vehicle.name] = self._one(rig, vehicle)
+            try:
+                self._outcomes[vehicle.name] = self._one(rig, vehicle)
+            finally:
+                self.store.release(self.batch, vehicle.name, self.owner)
 
     def _one(self, rig: RigSpec, vehicle: VehicleSpec) -> VehicleOutcome:
         batch = self.manifest.batch
@@ -295,6 +328,21 @@ class BatchRunner:
     def _emit(self, rig: RigSpec, vehicle: VehicleSpec, event: dict[str, Any]) -> None:
         if self.progress is not None:
             self.progress({**event, "rig": rig.name, "vehicle": vehicle.name})
+
+
+def _dead_here(owner: str) -> bool:
+    """Whether the claim ``owner`` (host:pid:tag) is a process of this host that no longer runs."""
+    host, _, rest = owner.partition(":")
+    pid = rest.partition(":")[0]
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 def _outcome(

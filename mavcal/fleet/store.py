@@ -10,8 +10,9 @@ The uid is kept as decimal text: an ArduPilot uid is a uint64, which overflows a
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from sqlalchemy import (
@@ -24,9 +25,11 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     create_engine,
+    delete,
     select,
+    update,
 )
-from sqlalchemy.exc import ArgumentError, NoSuchModuleError, OperationalError
+from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, OperationalError, ProgrammingError
 from sqlalchemy.orm import (
     DeclarativeBase,
     Mapped,
@@ -131,6 +134,27 @@ class BatchEntry(Base):
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
+class Claim(Base):
+    """A vehicle of a batch being calibrated by one ``fleet run`` process (``owner``): the unique key makes
+    taking it atomic, so two processes sharing a store never calibrate the same board. The owner renews
+    ``renewed_at``; a claim not renewed for CLAIM_LEASE_S belongs to a process that died and may be taken."""
+
+    __tablename__ = "batch_claims"
+    __table_args__ = (UniqueConstraint("batch", "vehicle"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    batch: Mapped[str] = mapped_column(String(200))
+    vehicle: Mapped[str] = mapped_column(String(200))
+    owner: Mapped[str] = mapped_column(String(200))
+    renewed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+CLAIM_LEASE_S = 60.0  #: a claim its owner has not renewed for this long is a dead process's
+
+
+class _NotPending(Exception):
+    pass
+
+
 @dataclass(frozen=True)
 class DriftItem:
     """How far one calibration element moved between two sessions, against their combined 1-sigma."""
@@ -170,7 +194,7 @@ class Store:
         connect_args = {"check_same_thread": False, "timeout": 30} if url.startswith("sqlite") else {}
         try:
             self.engine = create_engine(url, connect_args=connect_args)
-            Base.metadata.create_all(self.engine)
+            _create_schema(self.engine)
         except (ArgumentError, NoSuchModuleError) as exc:
             raise InputError(f"store URL {url!r} is not a valid SQLAlchemy URL: {exc}") from exc
         except OperationalError as exc:
@@ -316,17 +340,67 @@ class Store:
         *,
         rig: str | None = None,
         session_id: int | None = None,
+        expect: str | None = None,
     ) -> None:
+        """Set a vehicle's batch state; with ``expect``, only if it still is ``expect`` (or is new): another
+        process sharing the store may have moved it on since it was read."""
+        for attempt in range(2):  # two processes may add the same new entry at once: the loser updates it
+            try:
+                with self._session.begin() as db:
+                    where = (BatchEntry.batch == batch, BatchEntry.vehicle == vehicle)
+                    row = db.scalar(select(BatchEntry).where(*where))
+                    if row is None:
+                        row = BatchEntry(batch=batch, vehicle=vehicle)
+                        db.add(row)
+                    elif expect is not None and row.status != expect:
+                        return
+                    row.status, row.updated_at = status, now()
+                    if rig is not None:
+                        row.rig = rig
+                    if session_id is not None:
+                        row.session_id = session_id
+                return
+            except IntegrityError:
+                if attempt:
+                    raise
+
+    def claim(self, batch: str, vehicle: str, owner: str) -> bool:
+        """Take ``vehicle`` for ``owner`` and mark it running, if it is pending and nobody holds it (or
+        its holder stopped renewing); False otherwise. One transaction: of two processes, one wins."""
+        stale = now() - timedelta(seconds=CLAIM_LEASE_S)
+        try:
+            with self._session.begin() as db:
+                db.execute(
+                    delete(Claim).where(Claim.batch == batch, Claim.vehicle == vehicle, Claim.renewed_at < stale)
+                )
+                db.add(Claim(batch=batch, vehicle=vehicle, owner=owner, renewed_at=now()))
+                db.flush()  # the unique key refuses a second holder here
+                row = db.scalar(select(BatchEntry).where(BatchEntry.batch == batch, BatchEntry.vehicle == vehicle))
+                if row is None or row.status != PENDING:
+                    raise _NotPending()  # rolls the claim back
+                row.status, row.updated_at = RUNNING, now()
+        except (IntegrityError, _NotPending):
+            return False
+        return True
+
+    def renew_claims(self, owner: str) -> None:
         with self._session.begin() as db:
-            row = db.scalar(select(BatchEntry).where(BatchEntry.batch == batch, BatchEntry.vehicle == vehicle))
-            if row is None:
-                row = BatchEntry(batch=batch, vehicle=vehicle)
-                db.add(row)
-            row.status, row.updated_at = status, now()
-            if rig is not None:
-                row.rig = rig
-            if session_id is not None:
-                row.session_id = session_id
+            db.execute(update(Claim).where(Claim.owner == owner).values(renewed_at=now()))
+
+    def release(self, batch: str, vehicle: str, owner: str) -> None:
+        with self._session.begin() as db:
+            db.execute(delete(Claim).where(Claim.batch == batch, Claim.vehicle == vehicle, Claim.owner == owner))
+
+    def held_elsewhere(self, batch: str, owner: str) -> dict[str, str]:
+        """The vehicles of ``batch`` that another owner holds and renewed within the lease: their owners."""
+        stale = now() - timedelta(seconds=CLAIM_LEASE_S)
+        with self._session() as db:
+            rows = db.execute(
+                select(Claim.vehicle, Claim.owner).where(
+                    Claim.batch == batch, Claim.owner != owner, Claim.renewed_at >= stale
+                )
+            )
+            return {vehicle: holder for vehicle, holder in rows}
 
     def _touch_fc(self, db: Session, identity: dict[str, Any], vehicle: str | None) -> FC:
         uid = str(int(identity["uid"]))
@@ -340,6 +414,19 @@ class Store:
         fc.board = _text(identity.get("board")) or fc.board
         fc.firmware_version = _text(identity.get("firmware_version")) or fc.firmware_version
         return fc
+
+
+def _create_schema(engine: Any, tries: int = 5) -> None:
+    """create_all, safe when several processes open a new store at once: the loser of a race on
+    CREATE TABLE retries, and then finds every table there (create_all skips existing ones)."""
+    for attempt in range(tries):
+        try:
+            Base.metadata.create_all(engine)
+            return
+        except (OperationalError, ProgrammingError, IntegrityError) as exc:
+            if attempt == tries - 1 or "exist" not in str(exc).lower() and "duplicate" not in str(exc).lower():
+                raise
+            time.sleep(0.05 * (attempt + 1))
 
 
 def _drift(
