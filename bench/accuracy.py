@@ -79,8 +79,9 @@ def make_truth(seed: int) -> Truth:
 
 
 def true_rig(truth: Truth) -> np.ndarray:
-    """The truth's rig on the five observable parameters: the rig model fitted to the bench's own kinematics
-    (plus the unobservable mounting and heading rotations) over joint readings all around."""
+    """The truth's rig on the model's parameters: the five geometric ones by fitting the rig model to the bench's
+    own kinematics (plus the unobservable mounting and heading rotations) over joint readings all around, then
+    the roll and pitch joints' backlash as the truth file states it."""
     joints = [truth.rig[n] for n in ("roll", "pitch", "yaw")]
     axes = [joint_axis(i, j["axis_error_rad"]) for i, j in enumerate(joints)]
     offsets = np.radians([j["offset_steps"] * STEP_DEG * j["direction"] for j in joints])
@@ -98,13 +99,14 @@ def true_rig(truth: Truth) -> np.ndarray:
     ]
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        model = RigGeometry(x[:5]).r_eb(grid)
+        model = RigGeometry(np.concatenate([x[:5], [0.0, 0.0]])).r_eb(grid)
         heading, mount = Rotation.from_rotvec([0, 0, x[5]]), Rotation.from_rotvec(x[6:9])
         return np.concatenate(
             [((heading * m * mount).inv() * r).as_rotvec() for m, r in zip(model, r_true, strict=True)]
         )
 
-    return least_squares(residuals, np.zeros(9), xtol=1e-14, ftol=1e-14).x[:5]
+    geometry = least_squares(residuals, np.zeros(9), xtol=1e-14, ftol=1e-14).x[:5]
+    return np.concatenate([geometry, np.radians([joints[0]["backlash_deg"], joints[1]["backlash_deg"]])])
 
 
 def affine(truth: Truth, sensor: str, instance: int) -> Affine3 | None:

@@ -31,24 +31,33 @@ from mavcal.calib.uncertainty import information_inverse, mad_outliers, numeric_
 from mavcal.conventions.frames import euler_from_r_be
 from mavcal.errors import FitQualityError
 
-NAMES = ("base_tilt_north", "base_tilt_east", "pitch_zero", "pitch_axis", "roll_axis")
+NAMES = (
+    "base_tilt_north",
+    "base_tilt_east",
+    "pitch_zero",
+    "pitch_axis",
+    "roll_axis",
+    "roll_backlash",
+    "pitch_backlash",
+)
 #: Angle error of one encoder reading (4096 steps, uniform quantisation), rad.
 ENCODER_SIGMA = 2 * np.pi / 4096 / np.sqrt(12)
 
 
 @dataclass(frozen=True)
 class RigGeometry:
-    """The five observable rig errors (rad, NAMES order) and their covariance."""
+    """The observable rig errors (rad, NAMES order) and their covariance. A joint's backlash is its whole gear
+    play: at rest the horn sits half of it behind the encoder, on the side it was last moved from."""
 
-    params: np.ndarray = field(default_factory=lambda: np.zeros(5))
-    cov: np.ndarray = field(default_factory=lambda: np.zeros((5, 5)))
+    params: np.ndarray = field(default_factory=lambda: np.zeros(len(NAMES)))
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((len(NAMES), len(NAMES))))
     chi2_red: float = float("nan")
     n_poses: int = 0
     rejected: tuple[int, ...] = ()  #: poses (indices into those given) dropped as outliers
 
     def r_eb(self, joints: np.ndarray) -> Rotation:
         """The plate's attitude (body to NED) for joint angles (..., 3) = (roll, pitch, yaw)."""
-        tn, te, zp, e1, e2 = self.params
+        tn, te, zp, e1, e2 = self.params[:5]
         j = np.asarray(joints, float)
         base = Rotation.from_rotvec([tn, te, 0.0])
         yaw = Rotation.from_rotvec(j[..., 2:3] * np.array([0.0, 0.0, 1.0]))
@@ -56,15 +65,22 @@ class RigGeometry:
         roll = Rotation.from_rotvec(j[..., 0:1] * np.array([1.0, 0.0, 0.0]))
         return base * yaw * Rotation.from_rotvec([e1, 0.0, 0.0]) * pitch * Rotation.from_rotvec([0.0, 0.0, e2]) * roll
 
-    def attitude(self, joints: np.ndarray) -> np.ndarray:
+    def true_joints(self, joints: np.ndarray, approach: np.ndarray | None) -> np.ndarray:
+        """Joint readings at rest with the gear play taken out (``approach``: the last move's sign per joint)."""
+        if approach is None:
+            return np.asarray(joints, float)
+        play = np.array([self.params[5], self.params[6], 0.0]) / 2
+        return np.asarray(joints, float) - play * np.asarray(approach, float)
+
+    def attitude(self, joints: np.ndarray, approach: np.ndarray | None = None) -> np.ndarray:
         """The plate's true Euler angles (roll, pitch, yaw) for joint angles, yaw kept unwrapped as given."""
-        euler = euler_from_r_be(self.r_eb(joints).inv())
-        j = np.asarray(joints, float)
+        j = self.true_joints(joints, approach)
+        euler = euler_from_r_be(self.r_eb(j).inv())
         return euler + 2 * np.pi * np.round((j - euler) / (2 * np.pi))
 
     def body_axis(self, joint: int, joints: np.ndarray) -> np.ndarray:
         """The unit axis of ``joint`` (0 roll, 1 pitch, 2 yaw) in the body frame at ``joints``."""
-        _, _, zp, e1, e2 = self.params
+        _, _, zp, e1, e2 = self.params[:5]
         r, p = joints[0], joints[1]
         after = Rotation.from_rotvec([r, 0.0, 0.0])
         if joint >= 1:
@@ -74,14 +90,21 @@ class RigGeometry:
         return after.inv().apply(np.eye(3)[joint])
 
     def pose(self, pose: StaticPose) -> StaticPose:
-        return replace(pose, euler=self.attitude(pose.euler))
+        return replace(pose, euler=self.attitude(pose.euler, pose.approach))
 
     def motion(self, motion: Motion) -> Motion:
-        """A single-joint motion with its body rotation through this rig's axes."""
+        """A single-joint motion with its body rotation through this rig's axes and gear play: a turn that
+        reverses a joint first takes up its play, which the encoder counts and the plate does not."""
         joint = int(np.argmax(np.abs(motion.joint_delta)))
-        rotation = motion.joint_delta[joint] * self.body_axis(joint, motion.euler_start)
-        start, end = self.attitude(motion.euler_start), self.attitude(motion.euler_end)
-        return replace(motion, rotation=rotation, euler_start=start, euler_end=end)
+        start = self.true_joints(motion.euler_start, motion.approach_start)
+        end = self.true_joints(motion.euler_end, motion.approach_end)
+        rotation = (end - start)[joint] * self.body_axis(joint, start)
+        return replace(
+            motion,
+            rotation=rotation,
+            euler_start=self.attitude(motion.euler_start, motion.approach_start),
+            euler_end=self.attitude(motion.euler_end, motion.approach_end),
+        )
 
     @property
     def sigma(self) -> np.ndarray:
@@ -90,13 +113,15 @@ class RigGeometry:
     def to_dict(self) -> dict[str, Any]:
         return jsonable(
             {
-                "model": "R_EB = T Rz(yaw) Rx(pitch_axis) Ry(pitch + pitch_zero) Rz(roll_axis) Rx(roll) D",
+                "model": "R_EB = T Rz(yaw) Rx(pitch_axis) Ry(pitch + pitch_zero) Rz(roll_axis) Rx(roll) D; "
+                "roll, pitch: reading - backlash/2 * sign(last move)",
                 "estimated_deg": dict(zip(NAMES, np.rad2deg(self.params), strict=True)),
                 "sigma_deg": dict(zip(NAMES, np.rad2deg(self.sigma), strict=True)),
                 "chi2_red": self.chi2_red,
                 "n_poses": self.n_poses,
                 "rejected_poses": list(self.rejected),
-                "unobservable": "roll and yaw zeros: the sensors' mounting and the heading reference",
+                "unobservable": "roll and yaw zeros: the sensors' mounting and the heading reference; the yaw "
+                "joint's backlash (the accelerometer cannot see it): not modelled",
             }
         )
 
@@ -118,16 +143,25 @@ def estimate_geometry(
     cov_cal = np.einsum("ij,njk,lk->nil", accel.K, np.array([p.cov for p in poses]), accel.K)
     sigma = np.sqrt(np.trace(cov_cal, axis1=1, axis2=2) / 3 / norm**2 + 2 * ENCODER_SIGMA**2)
     joints = np.array([p.euler for p in poses])
+    approach = np.array([np.zeros(3) if p.approach is None else p.approach for p in poses])
+    # a joint's play is seen only if its poses were reached from both sides (else it is a constant: a zero)
+    free = np.ones(3 + len(NAMES), bool)
+    free[3 + 5] = bool(np.any(approach[:, 0] > 0) and np.any(approach[:, 0] < 0))
+    free[3 + 6] = bool(np.any(approach[:, 1] > 0) and np.any(approach[:, 1] < 0))
     levels = [level_pitch] if level_pitch is not None else []
     down = np.array([0.0, 0.0, -1.0])
-    x = np.concatenate([Rotation.from_matrix(rot).as_rotvec(), np.zeros(5)])
+    full = np.concatenate([Rotation.from_matrix(rot).as_rotvec(), np.zeros(len(NAMES))])
+    x = full[free]
     used = np.arange(len(poses))
 
-    def residuals(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        predicted = RigGeometry(x[3:]).r_eb(joints[idx]).inv().apply(down)
+    def residuals(x_free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        x = full.copy()
+        x[free] = x_free
+        geometry = RigGeometry(x[3:])
+        predicted = geometry.r_eb(geometry.true_joints(joints[idx], approach[idx])).inv().apply(down)
         measured = Rotation.from_rotvec(x[:3]).apply(direction[idx])
         rows = ((measured - predicted) / sigma[idx, None]).ravel()
-        pitch = RigGeometry(x[3:]).attitude(np.zeros(3))[1]
+        pitch = geometry.attitude(np.zeros(3))[1]
         return np.concatenate([rows, [(pitch - v) / s for v, s in levels]])
 
     for _ in range(3):  # a pose the rig log and the IMU disagree on (a stalled host) is dropped, not fitted
@@ -139,10 +173,13 @@ def estimate_geometry(
             break
         used = np.delete(used, out)
     jac = numeric_jacobian(lambda t: residuals(t, used), x)
-    dof = 2 * len(used) + len(levels) - 8  # each direction residual has two free components
+    dof = 2 * len(used) + len(levels) - int(free.sum())  # each direction residual has two free components
     chi2 = float(np.sum(sol.fun**2) / dof) if dof > 0 else float("nan")
-    cov = information_inverse(jac)[3:, 3:] * max(1.0, chi2 if np.isfinite(chi2) else 1.0)
+    cov_free = information_inverse(jac) * max(1.0, chi2 if np.isfinite(chi2) else 1.0)
+    cov = np.zeros((len(full), len(full)))
+    cov[np.ix_(free, free)] = cov_free
     if not np.all(np.isfinite(np.diag(cov))):
         raise FitQualityError("rig self-calibration: the poses leave the rig's errors unobservable")
+    full[free] = x
     rejected = tuple(sorted(set(range(len(poses))) - set(used.tolist())))
-    return RigGeometry(x[3:], cov, chi2, len(used), rejected)
+    return RigGeometry(full[3:], cov[3:, 3:], chi2, len(used), rejected)

@@ -9,7 +9,7 @@ are corrected for the firmware's truncation toward zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize
@@ -37,6 +37,7 @@ class StaticPose:
     n: int
     t_fc: tuple[float, float]  #: first and last FC time used
     undithered: bool = False  #: int16 data whose noise is below the step: mean known to about q/2
+    approach: np.ndarray | None = None  #: (3,) sign of each joint's last move into the pose (0: none seen)
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,8 @@ class Motion:
     duration: float  #: s of FC time
     n: int
     cov: np.ndarray  #: (3, 3) covariance of the mean rate integral/duration from sensor noise
+    approach_start: np.ndarray | None = None  #: (3,) the start pose's approach (StaticPose.approach)
+    approach_end: np.ndarray | None = None
 
     @property
     def single_joint(self) -> bool:
@@ -228,12 +231,32 @@ def find_statics(
     step = max(series.quantum, series.resolution)  # a raw series keeps its step as resolution
     floor = 3 * (step**2 / 12) + 1e-12 * float(np.median(np.sum(xyz**2, axis=1)))
     poses = []
+    approach = _approach(joints)
     for (index, sel, rig_sel), var in zip(candidates, variances, strict=True):
         keep = sel[_longest_true(var <= variance_factor * baseline + floor)]
         if keep.size < min_samples:
             continue
-        poses.append(_pose(series, index, xyz[keep], series.t_fc[keep], joints[rig_sel].mean(axis=0)))
+        pose = _pose(series, index, xyz[keep], series.t_fc[keep], joints[rig_sel].mean(axis=0))
+        poses.append(replace(pose, approach=approach[rig_sel[0]]))
     return poses
+
+
+#: A joint step larger than this is a move (smaller ones are the servos settling on their goal), rad.
+MOVE_STEP = np.deg2rad(0.5)
+
+
+def _approach(joints: np.ndarray) -> np.ndarray:
+    """(N, 3) the sign of each joint's last move up to each rig sample (0 before any): which side of its gear
+    play the horn rests on."""
+    step = np.diff(joints, axis=0, prepend=joints[:1])
+    sign = np.where(np.abs(step) > MOVE_STEP, np.sign(step), np.nan)
+    out = np.zeros_like(sign)
+    for j in range(3):
+        filled = sign[:, j].copy()
+        idx = np.where(np.isfinite(filled), np.arange(len(filled)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        out[:, j] = np.nan_to_num(filled[idx])
+    return out
 
 
 def _pose(series: Series, index: int, x: np.ndarray, t: np.ndarray, euler: np.ndarray) -> StaticPose:
@@ -312,6 +335,8 @@ def find_motions(
                 duration=duration,
                 n=int(sel.size),
                 cov=a.cov * a.n / sel.size,  # per-sample noise (with its correlation) of the pose before
+                approach_start=a.approach,
+                approach_end=b.approach,
             )
         )
     return motions

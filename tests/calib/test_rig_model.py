@@ -12,7 +12,8 @@ from mavcal.conventions.frames import G0
 from mavcal.errors import FitQualityError
 from tests.calib import synthetic as sy
 
-TRUE = np.deg2rad([0.2, -0.15, 0.4, 0.3, -0.25])  # base tilt N/E, pitch zero, pitch and roll axis errors
+#: base tilt N/E, pitch zero, pitch and roll axis errors, roll and pitch gear play
+TRUE = np.deg2rad([0.2, -0.15, 0.4, 0.3, -0.25, 0.25, 0.2])
 
 
 def fast_plan_joints() -> np.ndarray:
@@ -24,14 +25,16 @@ def fast_plan_joints() -> np.ndarray:
 
 
 def poses(joints, geometry, truth, sigma=0.0, rng=None):
+    """Still poses, each reached from an alternating side (so the gear play shows)."""
     out = []
     for i, j in enumerate(joints):
-        f = geometry.r_eb(j).inv().apply([0.0, 0.0, -G0])
+        approach = np.array([(-1) ** i, (-1) ** (i // 2), 1.0])
+        f = geometry.r_eb(geometry.true_joints(j, approach)).inv().apply([0.0, 0.0, -G0])
         y = truth.apply(f)
         if sigma:
             y = y + rng.normal(size=3) * sigma
         cov = np.eye(3) * max(sigma, 1e-9) ** 2
-        out.append(StaticPose("acc", 0, i, j, y, cov, np.full(3, sigma * 10), 100, (i, i + 1)))
+        out.append(StaticPose("acc", 0, i, j, y, cov, np.full(3, sigma * 10), 100, (i, i + 1), approach=approach))
     return out
 
 
@@ -45,6 +48,9 @@ def test_body_axes_are_the_derivatives_of_the_attitude():
         np.testing.assert_allclose(turn, geometry.body_axis(k, joints), atol=1e-6)
     ideal = RigGeometry()
     np.testing.assert_allclose(ideal.attitude(joints), joints, atol=1e-12)  # the ideal rig: joints are Euler
+    played = RigGeometry(np.concatenate([np.zeros(5), np.deg2rad([0.3, 0.2])]))
+    # reached moving up, the horn rests half the play below the encoder's reading
+    np.testing.assert_allclose(played.true_joints(joints, [1, -1, 1]), joints - np.deg2rad([0.15, -0.1, 0.0]))
 
 
 def test_noise_free_poses_give_the_rig_errors_exactly():
@@ -77,7 +83,7 @@ def test_a_level_reference_is_a_prior_and_too_few_poses_an_error():
     rng = np.random.default_rng(3)
     noisy = poses(fast_plan_joints(), RigGeometry(TRUE), truth, sigma=0.01, rng=rng)
     free = estimate_geometry(noisy, fit_accel_hybrid(noisy))
-    level = RigGeometry(TRUE).attitude(np.zeros(3))[1]  # what a perfect level on the plate reads at zero
+    level = RigGeometry(TRUE).attitude(np.zeros(3))[1]  # a perfect level on the plate at the joints' zero
     held = estimate_geometry(noisy, fit_accel_hybrid(noisy), level_pitch=(level, np.deg2rad(0.005)))
     assert held.sigma[2] < free.sigma[2]
     assert abs(held.params[2] - TRUE[2]) < abs(free.params[2] - TRUE[2]) + np.deg2rad(0.005)
