@@ -201,6 +201,7 @@ def rescore(bundle: Path, truth_path: Path) -> dict:
     """A recorded session refitted with this mavcal (`mavcal fit`, the shipped path) and, when it got as far
     as the upload, its verification recomputed from its own recordings (service.verification.verify)."""
     from mavcal.params import files
+    from mavcal.params.autopilot import autopilot as autopilot_of
     from mavcal.service.bundle import write_json
     from mavcal.service.fitting import raw_recording
     from mavcal.service.phase import load_phase
@@ -223,11 +224,12 @@ def rescore(bundle: Path, truth_path: Path) -> dict:
 
         backup = files.read(bundle / manifest["backup"]).values
         flavour = manifest["identity"]["autopilot"]
-        data = raw_recording(load_phase(bundle, "calibration"), flavour, backup)
+        sources = autopilot_of(flavour).imu_sources
+        data = raw_recording(load_phase(bundle, "calibration", sources), flavour, backup)
         opts = Options(fc=manifest["fc"], gravity=truth.earth.gravity, field_intensity=truth.earth.field_intensity)
         fit = fit_phase(data, opts, rig_config.from_dict(manifest["rig_config"]))
         held = {**backup, **projection["values"]}
-        before, after = load_phase(bundle, "verify_before"), load_phase(bundle, "verify_after")
+        before, after = (load_phase(bundle, name, sources) for name in ("verify_before", "verify_after"))
         verification, _ = verify(fit, before, after, flavour, backup, held, noise_reports(data), truth.earth.gravity)
         write_json(bundle / "verification.json", verification)
     return score_bundle(row, bundle, truth)
