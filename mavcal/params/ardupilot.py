@@ -236,6 +236,13 @@ def self_learned(params: Params) -> list[str]:
     return []
 
 
+def attitude_trim(params: Params) -> np.ndarray:
+    """AHRS_TRIM_X/Y as a rotation T: the attitude ArduPilot reports is R_EB @ T.T, vehicle-body vectors are
+    T @ autopilot-body ones (from_euler(trim_x, trim_y, 0), autopilot_facts.md §1.4); no sensor stream has it."""
+    x, y = params.get("AHRS_TRIM_X", 0.0), params.get("AHRS_TRIM_Y", 0.0)
+    return euler_deg_matrix(float(np.degrees(x)), float(np.degrees(y)), 0.0)
+
+
 def neutral(params: Params) -> dict[str, float]:
     """Values that make every stream carry the driver-rotated sensor data (autopilot_facts.md §3.2a).
 
@@ -268,6 +275,7 @@ RULES: list[Rule] = [
     (r"AHRS_ORIENTATION|COMPASS_ORIENT\d?", lambda v: v in _ROTATIONS, "0..43, 101 or 102 (100 is invalid)"),
     (r"CUST_ROT\d_(ROLL|PITCH|YAW)", between(-180, 180), "-180..180 deg"),
     (r"CUST_ROT_ENABLE", one_of(0, 1), "0 or 1"),
+    (r"AHRS_TRIM_[XY]", between(-math.radians(10), math.radians(10)), "-0.1745..0.1745 rad (AP_AHRS_TRIM_LIMIT)"),
     (r"COMPASS_SCALE\d?", lambda v: v == 0 or COMPASS_SCALE_RANGE[0] <= v <= 1.5, "0 or 0.667..1.5"),
     (r"COMPASS_DIA\d?_[XYZ]", lambda v: v == 0 or 0.2 < v < 5.0, "0 (matrix off) or 0.2..5.0 (onboard cal limit)"),
     (r"COMPASS_ODI\d?_[XYZ]", between(-1.0, 1.0), "-1..1 (onboard cal limit)"),
@@ -354,7 +362,7 @@ def accel_offsets(draft: Draft, i: int, offset: np.ndarray) -> np.ndarray:
     return offset
 
 
-def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None:
+def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray, w: np.ndarray | None = None) -> None:
     """``s * M @ (R_O @ x + ofs)``: M symmetric after the rotation, s = COMPASS_SCALE when the diagonal
     strays outside 0.8..1.2."""
     if draft.current.get(compass_external_name(i), 0) != 0:
@@ -363,7 +371,7 @@ def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None:
     s_m = sym(k.A @ r.T)
     why = compass_off_by(k.A, r, "left")
     positive_definite(s_m, "mag", i, why)
-    ofs = np.linalg.solve(s_m, refit_constant(k, s_m @ r, truth))
+    ofs = np.linalg.solve(s_m, refit_constant(k, s_m @ r, truth, w))
     diag = np.diag(s_m)
     lo, hi = COMPASS_SCALE_RANGE
     scale = 0.0 if ((diag >= 0.8) & (diag <= 1.2)).all() else float(diag.mean())
@@ -403,6 +411,7 @@ class ArduPilot:
     param_files = ("ardupilot.param", "ardupilot.parm")  # Mission Planner's and MAVProxy's
     boot_learners = ("INS_GYR_CAL",)
     started_params = ("INS_ACC_ID", "INS_GYR_ID")  # written when the IMU registers (read 0 before, on SITL)
+    level_trim_names = ("AHRS_TRIM_X", "AHRS_TRIM_Y")  # rad, at the AHRS level: no stream carries them
     rules = RULES
 
     offset_names = staticmethod(offset_names)
@@ -425,6 +434,7 @@ class ArduPilot:
     rotation_removed = staticmethod(rotation_removed)
     driver_step = staticmethod(driver_step)
     self_learned = staticmethod(self_learned)
+    attitude_trim = staticmethod(attitude_trim)
 
     @staticmethod
     def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:

@@ -33,6 +33,7 @@ class Autopilot(Protocol):
     param_files: tuple[str, ...]  #: the session's parameter files in the firmware's own formats, main one first
     boot_learners: tuple[str, ...]  #: parameters that make the firmware re-learn gyro offsets by itself
     started_params: tuple[str, ...]  #: set by the firmware once its sensors registered (0 while it starts)
+    level_trim_names: tuple[str, ...]  #: roll and pitch trim on the attitude (rad); () if the board rotation levels
     rules: list[Rule]  #: documented ranges and sanity limits
 
     # -- names and instances --------------------------------------------------------------
@@ -93,7 +94,9 @@ class Autopilot(Protocol):
         """The offsets to store (a firmware may refuse some values, e.g. all zero)."""
         ...
 
-    def hold_mag(self, draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None: ...
+    def hold_mag(self, draft: Draft, i: int, k: Affine3, truth: np.ndarray, w: np.ndarray | None = None) -> None:
+        """Offsets refitted with weights w over the envelope's truth (default equal)."""
+        ...
 
     def keep_after_neutral(self, draft: Draft, sensors: set[str]) -> None:
         """Put back values that neutralising turned off and the calibration does not replace."""
@@ -101,6 +104,10 @@ class Autopilot(Protocol):
 
     def rotation_removed(self, params: Params, sensor: str, i: int, k: np.ndarray) -> np.ndarray:
         """K with the rotation the firmware will apply taken out, on the side the firmware applies it."""
+        ...
+
+    def attitude_trim(self, params: Params) -> np.ndarray:
+        """T: the attitude the firmware reports is R_EB @ T.T (identity without an attitude trim)."""
         ...
 
 

@@ -39,10 +39,12 @@ class Draft:
         self.values.update(dict(zip(names, values, strict=True)))
 
 
-def refit_constant(k: Affine3, a_held: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Best c in ``a_held @ x + c`` over the envelope: x are the raw values the fit maps to the truth."""
+def refit_constant(k: Affine3, a_held: np.ndarray, truth: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Best c in ``a_held @ x + c`` over the envelope (weights w summing to 1, default equal): x are the
+    raw values the fit maps to the truth."""
     raw = k.inverse().apply(truth)
-    return truth.mean(axis=0) - a_held @ raw.mean(axis=0)
+    w = np.full(len(truth), 1.0 / len(truth)) if w is None else w
+    return w @ truth - a_held @ (w @ raw)
 
 
 def sym(m: np.ndarray) -> np.ndarray:

@@ -174,6 +174,11 @@ def self_learned(params: Params) -> list[str]:
     return [n for i in instances(params, "gyro") for n in offset_names("gyro", i)]
 
 
+def attitude_trim(params: Params) -> np.ndarray:
+    """PX4 levels the board with SENS_BOARD_X/Y_OFF inside the sensor chain: no attitude trim on top."""
+    return np.eye(3)
+
+
 def neutral(params: Params) -> dict[str, float]:
     """Identity calibration (autopilot_facts.md §4.4), with the learners that would overwrite it off."""
     values: dict[str, float] = {"SENS_BOARD_ROT": 0.0} | {n: 0.0 for n in LEVEL_NAMES}
@@ -257,14 +262,14 @@ def accel_offsets(draft: Draft, i: int, offset: np.ndarray) -> np.ndarray:
     return offset
 
 
-def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray) -> None:
+def hold_mag(draft: Draft, i: int, k: Affine3, truth: np.ndarray, w: np.ndarray | None = None) -> None:
     """``R @ S @ (x - OFF)``: S symmetric before the rotation."""
     if draft.current.get(rot_name("mag", i), -1) >= 0:
         _hold_external(draft, "mag", i, scipy.linalg.polar(k.A)[0])
     r = sensor_rotation(draft.merged, "mag", i)
     s = sym(r.T @ k.A)
     positive_definite(s, "mag", i, compass_off_by(k.A, r, "right"))
-    offset = -np.linalg.solve(r @ s, refit_constant(k, r @ s, truth))
+    offset = -np.linalg.solve(r @ s, refit_constant(k, r @ s, truth, w))
     draft.set(offset_names("mag", i), offset)
     draft.set(scale_names("mag", i), np.diag(s))
     draft.set(offdiagonal_names(i), (s[0, 1], s[0, 2], s[1, 2]))
@@ -294,6 +299,7 @@ class PX4:
     #: that PX4 SITL refuses over MAVLink; what it learns meanwhile is read per phase (self_learned)
     boot_learners = ()
     started_params = ()  # not measured on PX4: nothing to wait for
+    level_trim_names = ()  # SENS_BOARD_X/Y_OFF level the board inside the sensor chain (hold_board)
     rules = RULES
 
     offset_names = staticmethod(offset_names)
@@ -317,3 +323,4 @@ class PX4:
     hold_mag = staticmethod(hold_mag)
     keep_after_neutral = staticmethod(keep_after_neutral)
     rotation_removed = staticmethod(rotation_removed)
+    attitude_trim = staticmethod(attitude_trim)

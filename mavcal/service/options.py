@@ -118,6 +118,11 @@ class CalibrateOptions:
         help="local magnetic field intensity, gauss (default: keep the compass's own scale)", gt=0,
         on_earth=(0.2, 0.7, "gauss"), surfaces=("cli", "api", "batch"),
     )  # fmt: skip
+    envelope: str = _option(
+        "flight", help="orientations the projection fits offsets and scales for: flight (level and within 45 deg, "
+        "the level tilt zeroed by the level trim; default) or sphere (every orientation)",
+        choices=("flight", "sphere"), surfaces=("cli", "api"),
+    )  # fmt: skip
 
 
 def check(opts: CalibrateOptions) -> None:

@@ -69,13 +69,13 @@ def test_any_representable_fit_round_trips(seed, flavour):
 def test_cross_axis_is_reported_with_its_tilt_error(ap_params):
     k = np.diag([1.0, 1.0, 1.0])
     k[0, 1] = k[1, 0] = 0.012
-    result = project("ardupilot", {("acc", 0): Affine3(k, [0.1, 0.1, 0.1])}, ap_params)
+    result = project("ardupilot", {("acc", 0): Affine3(k, [0.1, 0.1, 0.1])}, ap_params, envelope=Envelope.sphere())
     (loss,) = result.losses
     assert "cannot hold this accelerometer's 1.2 % cross-axis: up to" in loss.message
     assert "deg of tilt error remains" in loss.message
     # the worst case over the sphere: the angle between K^-1-corrected truth and what the FC outputs
     assert 0.3 < loss.worst_deg < 0.8
-    assert result.values["INS_ACCSCAL_X"] == pytest.approx(1.0)
+    assert result.values["INS_ACCSCAL_X"] == pytest.approx(1.0, abs=1e-3)  # least squares over the sphere
     assert not np.allclose(loss.residual.A, np.eye(3))
 
 
@@ -89,7 +89,7 @@ def test_gyro_scale_is_lost_and_reported(px4_params):
 
 def test_a_second_imu_misaligned_to_the_shared_board_rotation_is_reported(ap_params):
     fit = {("acc", 0): Affine3(np.eye(3), [0.1, 0, 0]), ("acc", 1): Affine3(_rot(0.5, 0, 0), [0.1, 0, 0])}
-    result = project("ardupilot", fit, ap_params)
+    result = project("ardupilot", fit, ap_params, envelope=Envelope.sphere())
     assert "deg misalignment" in result.losses[0].message and "deg misalignment" in result.losses[1].message
     assert 0.2 < max(loss.worst_deg for loss in result.losses) < 0.3  # the shared rotation splits 0.5 deg
     assert result.values["AHRS_ORIENTATION"] == 101
@@ -119,7 +119,7 @@ def test_two_external_compasses_do_not_share_one_custom_rotation():
 
     current = ardupilot_defaults(n_compass=3)  # compasses 1 and 2 are external
     fit = {("mag", i): Affine3(_rot(0, 0, 10.0 * i), [0.05, 0, 0]) for i in (1, 2)}
-    result = project("ardupilot", fit, current)
+    result = project("ardupilot", fit, current, envelope=Envelope.sphere())
     assert result.values["COMPASS_ORIENT2"] == 102 and result.values["COMPASS_ORIENT3"] == 0
     assert result.losses[0].exact and "20 deg misalignment: up to 20 deg of heading error" in result.losses[1].message
 
@@ -158,14 +158,14 @@ def test_offsets_are_refitted_on_the_envelope_as_least_squares_under_the_held_ma
     env = Envelope.from_attitudes(euler, np.array([0.2, 0.0, 0.4]))
     k = np.eye(3) + np.array([[0.01, 0.02, 0], [0.02, -0.01, 0], [0, 0, 0.005]])
     fit = Affine3(k, [0.2, -0.1, 0.3])
-    values = project("px4", {("acc", 0): fit}, px4_params, envelope=env).values
+    values = project("px4", {("acc", 0): fit}, px4_params, envelope=env, level_trim=False).values
     held = px4.chain(px4_params | values, "acc", 0).A
     x = fit.inverse().apply(env.acc)
     expected = x.mean(axis=0) - np.linalg.solve(held, env.acc.mean(axis=0))
     assert [values[f"CAL_ACC0_{a}OFF"] for a in "XYZ"] == pytest.approx(expected, abs=1e-12)
     # and a flight envelope (tilts up to 35 deg) predicts less error than every orientation
     tilted = project("px4", {("acc", 0): fit}, px4_params, envelope=env).losses[0].worst_deg
-    assert tilted < project("px4", {("acc", 0): fit}, px4_params).losses[0].worst_deg
+    assert tilted < project("px4", {("acc", 0): fit}, px4_params, envelope=Envelope.sphere()).losses[0].worst_deg
 
 
 def test_imus_that_disagree_beyond_the_accel_consistency_limit_are_refused_naming_the_angle(ap_params):
@@ -184,3 +184,39 @@ def test_a_compass_far_from_its_rotation_says_how_far(ap_params):
     fit = {("acc", 0): Affine3(np.eye(3), [0.1, 0, 0]), ("mag", 0): Affine3(_rot(0, 0, 70.0), [0.05, 0, 0])}
     with pytest.raises(ParamError, match=r"compass 1: .*its fitted axes are 70.0 deg from the rotation applied to it"):
         project("ardupilot", fit, ap_params)
+
+
+def _cross_axis_fit() -> dict[tuple[str, int], Affine3]:
+    """A board with 2 % accel cross-axis (no firmware holds it) and a small tilt of the chip."""
+    k = _rot(0.4, -0.3, 0.0) @ (np.eye(3) + 0.02 * np.array([[0, 1, 1], [1, 0, 1], [1, 1, 0]]))
+    return {("acc", 0): Affine3(k, [0.2, -0.1, 0.3])}
+
+
+def test_the_flight_envelope_holds_level_flight_better_and_the_loss_is_reported_both_ways(ap_params):
+    fit = _cross_axis_fit()
+    sphere = project("ardupilot", fit, ap_params, envelope=Envelope.sphere(), level_trim=False).losses[0]
+    flight = project("ardupilot", fit, ap_params, level_trim=False).losses[0]  # the default envelope
+    assert flight.worst_deg < sphere.worst_deg  # fitted for what it will see, it does better there
+    assert flight.sphere_deg >= flight.worst_deg and flight.level_deg < sphere.level_deg
+    assert "in the flight envelope (level and tilts to 45 deg)" in flight.message
+    assert "over every orientation" in flight.message
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_the_level_trim_zeroes_the_tilt_error_at_level(flavour, ap_params, px4_params):
+    current = ap_params | {"AHRS_TRIM_X": 0.0, "AHRS_TRIM_Y": 0.0} if flavour == "ardupilot" else px4_params
+    fit = _cross_axis_fit()
+    untrimmed = project(flavour, fit, current, level_trim=False)
+    trimmed = project(flavour, fit, current)
+    assert untrimmed.losses[0].level_deg > 0.01 and trimmed.level_untrimmed_deg == pytest.approx(
+        untrimmed.losses[0].level_deg
+    )
+    assert trimmed.losses[0].level_deg < 1e-6
+    if flavour == "ardupilot":  # on the attitude: the accel chain is the untrimmed one
+        assert abs(trimmed.values["AHRS_TRIM_X"]) > 1e-4 and abs(trimmed.values["AHRS_TRIM_Y"]) > 1e-4
+        assert np.allclose(trimmed.held[("acc", 0)].A, untrimmed.held[("acc", 0)].A)
+        assert not np.allclose(trimmed.trim, np.eye(3))
+    else:  # in the board rotation's level offsets: the chain itself reads level at level
+        y = (fit[("acc", 0)].inverse().then(trimmed.held[("acc", 0)])).apply(np.array([[0, 0, -9.80665]]))[0]
+        assert np.degrees(np.arctan2(np.hypot(y[0], y[1]), -y[2])) < 1e-6
+        assert np.allclose(trimmed.trim, np.eye(3))
