@@ -2,7 +2,8 @@
 
 Exit codes (documented in README.md):
   0 success · 1 unexpected internal error · 2 usage/config/input error · 3 link (FC) error ·
-  4 rig error · 5 fit quality · 6 verification failed · 7 parameter upload/validation · 130 user abort
+  4 rig error · 5 fit quality · 6 verification failed · 7 parameter upload/validation ·
+  8 mapping mismatch (the autopilot after the upload is not what its parameters should give) · 130 user abort
 """
 
 from __future__ import annotations
@@ -56,6 +57,13 @@ class ParamError(MavcalError):
     """A parameter value refused by validation, or an upload that failed (and was restored)."""
 
     exit_code = 7
+
+
+class MappingError(MavcalError):
+    """The autopilot after the upload does not do what mavcal's model of its parameters predicts: the
+    mapping is wrong for this firmware (restored; a retry on the same firmware fails the same way)."""
+
+    exit_code = 8
 
 
 class UserAbort(MavcalError):

@@ -18,6 +18,7 @@ import numpy as np
 from mavcal.errors import InputError
 from mavcal.service.bundle import read_table
 from mavcal.service.records import CalibrationRecord
+from mavcal.service.verdict import verdict_lines
 from mavcal.tomlfile import Table
 
 
@@ -116,6 +117,10 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+#: verification.json's attitude sources, in the report's order
+SOURCES = ("autopilot_before", "autopilot_after", "ekf_predicted", "ekf_before", "ekf_after", "ekf_full_fit")
+
+
 def _maneuvers(path: Path) -> list[tuple[str, list[tuple[str, str, str]]]]:
     """verification.json's maneuvers: per name the (source, RMS, max) rows, numbers checked."""
     if not path.exists():
@@ -123,12 +128,23 @@ def _maneuvers(path: Path) -> list[tuple[str, list[tuple[str, str, str]]]]:
     out = []
     for m in read_table(path).array("maneuvers", required=False):
         rows = []
-        for label in ("ekf_before", "ekf_after", "ekf_full_fit", "autopilot_before", "autopilot_after"):
+        for label in SOURCES:
             if m.data.get(label):
                 e = m.table(label)
                 rows.append((label, *(_number(e, key) for key in ("rms_deg", "max_deg"))))
         out.append((m.get("name", str), rows))
     return out
+
+
+def _verdict_html(path: Path, outcome: dict) -> str:
+    """The verdict's three parts (service.verdict), or how the run ended when it has none."""
+    verdict = read_table(path).data.get("verdict") if path.exists() else None
+    if isinstance(verdict, dict):
+        try:
+            return "".join(f"<p>{html.escape(line)}</p>" for line in verdict_lines(verdict))
+        except (KeyError, TypeError, ValueError):
+            pass  # a verdict this mavcal cannot read: say how the run ended instead
+    return f"<p>{html.escape(str(outcome.get('error') or 'no verdict'))}</p>"
 
 
 def _number(table: Table, key: str) -> str:
@@ -163,6 +179,7 @@ def build_report(session: Path) -> Path:
             [name, str(np.round(np.array(s.K), 5).tolist()), str(np.round(s.b, 5)), str(np.round(sig, 6))]
         )
     man_rows = [[name, label, rms, worst] for name, rows in maneuvers for label, rms, worst in rows]
+    verdict_html = _verdict_html(session / "verification.json", calibration.outcome or {})
     sections = (
         _residual_plots(data)
         + _mag_plots(data)
@@ -183,6 +200,7 @@ td,th{{border:1px solid #aaa;padding:2px 6px;font-size:12px}}figure{{display:inl
 <p>FC {html.escape(str(ident.get("autopilot", "?")))} uid {html.escape(str(ident.get("uid", "?")))},
 firmware {html.escape(str(ident.get("firmware_version", "?")))}, plan {html.escape(str(manifest.get("plan", "?")))},
 mavcal {html.escape(str(manifest.get("mavcal_version", "?")))}.</p>
+<h2>Verdict</h2>{verdict_html}
 <h2>Sensors</h2>{_table(sensor_rows, ["sensor", "K", "b", "1-sigma b"])}
 <h2>Verification</h2>{_table(man_rows, ["maneuver", "attitude from", "RMS (deg)", "max (deg)"])}
 <h2>Plots</h2>{figures}

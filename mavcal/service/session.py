@@ -30,7 +30,6 @@ from mavcal.errors import (
     LinkError,
     MavcalError,
     UserAbort,
-    VerificationError,
 )
 from mavcal.params.values import f32
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
@@ -282,13 +281,14 @@ class _Session:
 
     def _project(self, fit):
         from mavcal.params.autopilot import autopilot
-        from mavcal.params.projection import project
+        from mavcal.params.projection import Envelope, project
         from mavcal.params.validate import validate
 
         self.emit("project")
         ap = autopilot(self.flavour)
         try:
-            projection = project(self.flavour, {k: f.affine for k, f in fit.fits.items()}, self.backup)
+            fits = {k: f.affine for k, f in fit.fits.items()}
+            projection = project(self.flavour, fits, self.backup, envelope=Envelope.named(self.opts.envelope))
             # the boot-time gyro learners, left on, overwrite the uploaded gyro offsets at the next boot
             # (and an upload that needs a reboot could never read its own offsets back); PX4 has none to
             # switch off (params.px4.PX4.boot_learners)
@@ -303,8 +303,17 @@ class _Session:
         self.result.calibration.projection = {
             "values": projection.values,
             "reboot": list(projection.reboot),
+            "envelope": projection.envelope,
+            "level_untrimmed_deg": projection.level_untrimmed_deg,
             "losses": [
-                {"sensor": loss.sensor, "instance": loss.instance, "worst_deg": loss.worst_deg, "message": loss.message}
+                {
+                    "sensor": loss.sensor,
+                    "instance": loss.instance,
+                    "worst_deg": loss.worst_deg,
+                    "sphere_deg": loss.sphere_deg,
+                    "level_deg": loss.level_deg,
+                    "message": loss.message,
+                }
                 for loss in projection.losses
             ],
             "notes": list(projection.notes),
@@ -366,7 +375,9 @@ class _Session:
             )
 
     def _verify(self, fit, projection, data: Recording, before: Phase, after: Phase) -> None:
+        from mavcal.params.autopilot import autopilot
         from mavcal.service.plots import fit_plot_data, maneuver_plot_data, noise_reports
+        from mavcal.service.verdict import judge, significant_losses
         from mavcal.service.verification import verify
 
         self.emit("verify")
@@ -375,22 +386,24 @@ class _Session:
         write_json(self.bundle / "calibration.json", self.result.calibration)
         held = self.in_force["verify_after"] if self.opts.upload else None
         before_params = self.in_force["verify_before"]
-        verification, checks = verify(fit, before, after, self.flavour, before_params, held, noise, self.opts.gravity)
+        projected = {**self.backup, **projection.values}
+        verification, checks = verify(
+            fit, before, after, self.flavour, before_params, projected, held, noise, self.opts.gravity
+        )
         verification["convergence"] = self.convergence
-        self.result.verification = verification
-        write_json(self.bundle / "verification.json", verification)
         plots = fit_plot_data(data, fit, noise)
         plots |= maneuver_plot_data(checks["ekf_before"], checks["ekf_after"])
         np.savez_compressed(self.bundle / "plot_data.npz", **plots)
-        worst = verification["after_worst"]
         limits = self.thresholds["verify_rms_deg"], self.thresholds["verify_max_deg"]
-        verification["passed"] = bool(worst["rms_deg"] <= limits[0] and worst["max_deg"] <= limits[1])
+        remains = significant_losses(projection, fit.fits)
+        verdict = judge(verification, remains, limits, autopilot(self.flavour).label)
+        verification["verdict"] = verdict.to_dict()
+        verification["passed"] = verdict.passed
+        self.result.verification = verification
         write_json(self.bundle / "verification.json", verification)
-        if not verification["passed"]:
-            raise VerificationError(
-                f"attitude error after calibration {worst['rms_deg']:.2f} deg RMS / {worst['max_deg']:.2f} deg max "
-                f"exceeds {limits[0]} / {limits[1]} deg"
-            )
+        failure = verdict.error()
+        if failure is not None:
+            raise failure
 
 
 def _has_imu(rec) -> bool:

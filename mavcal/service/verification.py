@@ -15,22 +15,37 @@ from dataclasses import replace
 import numpy as np
 
 from mavcal.calib.attitude import AttitudeCheck, AttitudeSettings, check_attitude, score
-from mavcal.calib.ekf import FilterSettings
+from mavcal.calib.ekf import FilterSettings, wrap
 from mavcal.conventions.frames import G0
+from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import InputError
 from mavcal.params.autopilot import autopilot
 from mavcal.service.fitting import to_raw
 from mavcal.service.phase import Phase
 
+#: The encoders read level within this (rad): the held level poses, not a move passing through level.
+LEVEL_RAD = np.deg2rad(0.01)
+
 
 def ekf_check(
-    phase: Phase, fit, flavour: str, params: dict[str, float], noise: dict | None, label: str, gravity: float = G0
+    phase: Phase,
+    fit,
+    flavour: str,
+    params: dict[str, float],
+    noise: dict | None,
+    label: str,
+    gravity: float = G0,
+    *,
+    as_held: dict[str, float] | None = None,
 ) -> AttitudeCheck:
     """mavcal's EKF over the phase's primary IMU and compass, scored per maneuver.
 
     The sensors are first taken back to raw through the exact inverse of each stream's chain, then
     calibrated: with ``fit`` None by the chain ``params`` describe (the sensors as the autopilot holds them:
-    what the FC sent, except where a stream carries raw data, as PX4's SCALED_IMU mag), else by the full fit.
+    what the FC sent, except where a stream carries raw data, as PX4's SCALED_IMU mag), or with ``as_held``
+    by the chain those parameters describe (what the FC would hold after an upload: the prediction), and
+    then the autopilot's attitude trim (ArduPilot AHRS_TRIM, in no stream, applied to its ATTITUDE); else
+    by the full fit.
     """
     series = {k: phase.series.get((k, 0)) for k in ("acc", "gyro", "mag")}
     if any(s is None for s in series.values()):
@@ -38,7 +53,9 @@ def ekf_check(
     series = {k: to_raw(s, flavour, params, phase.param_values) for k, s in series.items()}
     if fit is None:
         ap = autopilot(flavour)
-        calibration = {k: ap.chain(params, k, ap.storage_instance(params, k, 0)) for k in series}
+        held = as_held if as_held is not None else params
+        trim = Affine3(ap.attitude_trim(held), np.zeros(3))  # vehicle-body vectors: trim @ autopilot-body ones
+        calibration = {k: ap.chain(held, k, ap.storage_instance(held, k, 0)).then(trim) for k in series}
     else:
         calibration = {k: f.affine for k in series if (f := fit.get(k, 0)) is not None}
     settings = AttitudeSettings(filter=FilterSettings(gravity=gravity))
@@ -54,6 +71,20 @@ def ekf_check(
     )
 
 
+def level_tilt(check: AttitudeCheck | None) -> dict:
+    """The tilt error on the level poses, where it matters most in flight: the median roll and pitch error
+    over every instant the encoders read level (within LEVEL_RAD), and their combined tilt, in deg."""
+    nan = {"roll_deg": float("nan"), "pitch_deg": float("nan"), "tilt_deg": float("nan")}
+    if check is None:
+        return nan
+    level = np.max(np.abs(check.reference), axis=1) < LEVEL_RAD
+    if not level.any():
+        return nan
+    err = np.rad2deg(wrap(check.estimate[level, :2] - check.reference[level, :2]))
+    roll, pitch = np.median(err, axis=0)
+    return {"roll_deg": float(roll), "pitch_deg": float(pitch), "tilt_deg": float(np.hypot(roll, pitch))}
+
+
 def autopilot_check(phase: Phase, label: str) -> AttitudeCheck | None:
     """The autopilot's own ATTITUDE scored the same way (None when none arrived)."""
     t_fc, _, euler = phase.attitude
@@ -63,30 +94,39 @@ def autopilot_check(phase: Phase, label: str) -> AttitudeCheck | None:
 
 
 def verify(
-    fit, before: Phase, after: Phase, flavour: str, backup: dict, held: dict | None, noise: dict, gravity: float = G0
+    fit,
+    before: Phase,
+    after: Phase,
+    flavour: str,
+    before_params: dict,
+    projected: dict,
+    held: dict | None,
+    noise: dict,
+    gravity: float = G0,
 ):
-    """verification.json (per source and maneuver the error statistics; ``after_worst``, the worse of the
-    autopilot's ATTITUDE after the upload and mavcal's EKF with the full fit, decides pass/fail)
-    and the checks behind it (for the report's plots). ``backup`` are the parameters during the
-    before phase, ``held`` those during the after phase (None when nothing was uploaded: then the vehicle
-    is unchanged and only the EKF with the full fit is judged)."""
+    """verification.json (per source and maneuver the error statistics, the level tilt per source) and the
+    checks behind it (for the report's plots). ``before_params`` are the parameters in force during the before
+    phase, ``held`` those during the after phase (None when nothing was uploaded: the vehicle is unchanged),
+    ``projected`` the parameters the upload should leave. ``ekf_predicted`` is the before phase through the
+    projected chain: what the FC should send after the upload, the prediction of service.verdict."""
     uploaded = held is not None
-    held = held if uploaded else backup
+    held = held if uploaded else before_params
     if fit.rig is not None:  # the rig calibrated itself: its encoders' attitude through its own errors
         before, after = (_true_attitude(p, fit.rig) for p in (before, after))
     checks = {
-        "ekf_before": ekf_check(before, None, flavour, backup, noise, "ekf_before", gravity),
+        "ekf_before": ekf_check(before, None, flavour, before_params, noise, "ekf_before", gravity),
+        "ekf_predicted": ekf_check(
+            before, None, flavour, before_params, noise, "ekf_predicted", gravity, as_held=projected
+        ),
         "ekf_after": ekf_check(after, None, flavour, held, noise, "ekf_after", gravity),
         "ekf_full_fit": ekf_check(after, fit, flavour, held, noise, "ekf_full_fit", gravity),
     }
-    sources = {
-        label: check.to_dict() if check is not None else _none(label)
-        for label, check in {
-            "autopilot_before": autopilot_check(before, "autopilot_before"),
-            "autopilot_after": autopilot_check(after, "autopilot_after"),
-            **checks,
-        }.items()
+    every = {
+        "autopilot_before": autopilot_check(before, "autopilot_before"),
+        "autopilot_after": autopilot_check(after, "autopilot_after"),
+        **checks,
     }
+    sources = {label: check.to_dict() if check is not None else _none(label) for label, check in every.items()}
     names = [m["name"] for m in sources["ekf_after"]["maneuvers"]]
     table = []
     for k, name in enumerate(names):
@@ -95,14 +135,12 @@ def verify(
             if k < len(s["maneuvers"]):
                 row[label] = s["maneuvers"][k]
         table.append(row)
-    # pass/fail: the vehicle's own attitude with what it now holds, and mavcal's EKF with the full fit
-    judged = [sources["ekf_full_fit"]] + ([sources["autopilot_after"]] if uploaded else [])
-    worst = {k: float(np.nanmax([np.nan if s[k] is None else s[k] for s in judged])) for k in ("rms_deg", "max_deg")}
     verification = {
-        "passed": None,  #: set by the session against its acceptance thresholds
+        "passed": None,  #: set by the session from the verdict
+        "uploaded": uploaded,
+        "level": {label: level_tilt(check) for label, check in every.items()},
         "maneuvers": table,
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
-        "after_worst": {"rms_deg": worst["rms_deg"], "max_deg": worst["max_deg"]},
     }
     return verification, checks
 

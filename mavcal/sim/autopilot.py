@@ -24,13 +24,14 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from mavcal.conventions.frames import G0  # noqa: E402
 from mavcal.sim.attitude import Mahony  # noqa: E402
-from mavcal.sim.firmware import Firmware  # noqa: E402
+from mavcal.sim.firmware import IDENTITY, Firmware  # noqa: E402
 from mavcal.sim.gyro_cal import BootGyroCal  # noqa: E402
 from mavcal.sim.link import UdpLink  # noqa: E402
 from mavcal.sim.px4_gyro_cal import OnlineGyroCal  # noqa: E402
@@ -317,15 +318,27 @@ class Autopilot:
                 usec, *a, *g, *m, 1013.25, 0.0, 0.0, self._temperature(0, t), 0x11FF, 0
             )
         if name == "ATTITUDE":
-            return mavlink.MAVLink_attitude_message(ms, *self.ahrs.euler(), *self.ahrs.rate)
+            return mavlink.MAVLink_attitude_message(ms, *self._vehicle_attitude()[0], *self.ahrs.rate)
         if name == "ATTITUDE_QUATERNION":
-            return mavlink.MAVLink_attitude_quaternion_message(ms, *self.ahrs.q, *self.ahrs.rate, [0.0] * 4)
+            q = self._vehicle_attitude()[1]
+            return mavlink.MAVLink_attitude_quaternion_message(ms, *q, *self.ahrs.rate, [0.0] * 4)
         if name == "EKF_STATUS_REPORT":
             flags = EKF_ALIGNED if self.ahrs.mag_seen else EKF_UNINITIALIZED
             return mavlink.MAVLink_ekf_status_report_message(flags, 0.0, 0.0, 0.0, self.ahrs.heading_error / 0.5, 0.0)
         if name == "SYSTEM_TIME":
             return mavlink.MAVLink_system_time_message(int(self.unix0 * 1e6 + t * 1e6), ms)
         return None
+
+    def _vehicle_attitude(self) -> tuple[tuple[float, float, float], list[float]]:
+        """The estimator's attitude with the firmware's attitude trim applied: (roll, pitch, yaw), [w, x, y, z]
+        (plain floats without a trim: this runs for every ATTITUDE message)."""
+        trim = self.fw.attitude_trim()
+        if trim is IDENTITY:
+            return self.ahrs.euler(), list(self.ahrs.q or (1.0, 0.0, 0.0, 0.0))
+        w, x, y, z = self.ahrs.q or (1.0, 0.0, 0.0, 0.0)
+        r = Rotation.from_quat([x, y, z, w]) * Rotation.from_matrix(trim.T)
+        x, y, z, w = r.as_quat()
+        return tuple(r.as_euler("ZYX")[::-1]), [w, x, y, z]
 
     def _autopilot_version(self):
         fc = self.truth.fc

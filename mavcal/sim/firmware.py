@@ -35,6 +35,7 @@ CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET, CAP_MAVLINK2 = 16, 
 CAP_COMPASS_CALIBRATION, CAP_PARAM_ENCODE_C_CAST = 4096, 131072
 
 _XYZ = "XYZ"
+IDENTITY = np.eye(3)  #: no attitude trim (compared by identity: the hot path of every ATTITUDE message)
 
 
 def _vec_defs(prefix: str, default: float, suffix: str = "") -> list[ParamDef]:
@@ -92,6 +93,14 @@ class Firmware:
 
     def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def attitude_trim(self) -> np.ndarray:
+        """T with the reported attitude R_EB @ T.T (IDENTITY: the flavour levels the board in its sensor chain)."""
+        return IDENTITY
+
+    def offset_sign(self, i: int) -> float:
+        """-1 for the accel offset of IMU 1 when the truth injects fc.chain_fault="accel_offset_sign"."""
+        return -1.0 if i == 0 and self.truth.fc.chain_fault == "accel_offset_sign" else 1.0
 
     def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
         """The mag that SCALED_IMU/SCALED_IMU2 carry."""
@@ -230,6 +239,14 @@ class ArduPilot(Firmware):
     def board(self) -> np.ndarray:
         return self.rotation(self.params["AHRS_ORIENTATION"])
 
+    def attitude_trim(self) -> np.ndarray:
+        """AHRS_TRIM_X/Y (rad): the AHRS reports the vehicle body, R_EB @ T.T with T = from_euler(x, y, 0)
+        (AP_AHRS update_trim_rotation_matrices); the IMU streams never carry it."""
+        p = self.params
+        if p["AHRS_TRIM_X"] == 0 and p["AHRS_TRIM_Y"] == 0:
+            return IDENTITY
+        return euler_matrix(math.degrees(p["AHRS_TRIM_X"]), math.degrees(p["AHRS_TRIM_Y"]), 0.0)
+
     # wire encoding: C-cast floats, the type code says how to read them
     def wire_value(self, name: str) -> tuple[float, int]:
         if not self.registered and name in self._registration_ids():  # the IMU has not registered yet
@@ -260,7 +277,7 @@ class ArduPilot(Firmware):
     # the correction chain
     def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
         n = self.imu_names(i)
-        offs = np.asarray(self.params.vec(n["accoffs"]))
+        offs = np.asarray(self.params.vec(n["accoffs"])) * self.offset_sign(i)
         scal = np.asarray(self.params.vec(n["accscal"]))
         return ((x - offs) * scal) @ self.board.T
 
@@ -386,7 +403,7 @@ class Px4(Firmware):
         slot = self._slot("ACC", self.truth.imu[i].accel_id)
         if slot is None:
             return x @ self._board().T
-        off = np.asarray(self.params.vec(slot, "OFF"))
+        off = np.asarray(self.params.vec(slot, "OFF")) * self.offset_sign(i)
         scale = np.asarray(self.params.vec(slot, "SCALE"))
         return ((x - off) * scale) @ self._board().T
 

@@ -58,6 +58,8 @@ compass_start = 3.0           # ArduPilot: s after boot before the first compass
 sensors_start = 1.5           # ArduPilot: s after the first HEARTBEAT until the IMU registers (INS_ACC_ID 0 before)
 highres_mag_bug = false       # ArduPilot only: HIGHRES_IMU mag in microgauss, as the 4.7-dev snapshot of
                               # autopilot_facts.md sent it (fixed upstream by PR #32286)
+chain_fault = ""              # a mapping error injected on purpose: "accel_offset_sign" = the firmware adds
+                              # IMU 1's accel offset instead of subtracting it (tests the verdict's mismatch check)
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -231,6 +233,10 @@ class Link:
         self.clock_drift_ppm = _real(self.clock_drift_ppm, "link.clock_drift_ppm")
 
 
+#: fc.chain_fault values: none, or the firmware adding IMU 1's accel offset instead of subtracting it
+CHAIN_FAULTS = ("", "accel_offset_sign")
+
+
 @dataclass
 class Fc:
     uid: str = "0x0123456789abcdef"
@@ -244,9 +250,12 @@ class Fc:
     compass_start: float = 3.0  #: s after boot before the first compass reading (zeros until then)
     sensors_start: float = 1.5  #: s after the first HEARTBEAT until the IMU registers (its ids read 0 before)
     highres_mag_bug: bool = False
+    chain_fault: str = ""
 
     def __post_init__(self) -> None:
         self.highres_mag_bug = bool(self.highres_mag_bug)
+        if self.chain_fault not in CHAIN_FAULTS:
+            raise InputError(f"truth: fc.chain_fault must be one of {CHAIN_FAULTS}, got {self.chain_fault!r}")
         try:
             uid = int(str(self.uid), 0)
         except ValueError:

@@ -3,6 +3,7 @@ exactly by what the uncalibrated accelerometer makes it believe."""
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -81,3 +82,29 @@ def test_gyro_integrates_to_the_encoder_move(tmp_path):
     assert rates.max() == pytest.approx(math.radians(60), rel=0.05)
     assert rates[-1] == pytest.approx(0.0, abs=1e-6)  # at rest again
     assert math.degrees(rates.sum() * 0.005) == pytest.approx(reached[0], abs=0.05)
+
+
+def test_ahrs_trim_rotates_the_reported_attitude_not_the_imu_streams(tmp_path):
+    """ArduPilot reports the vehicle body, R_EB @ T.T with T = from_euler(AHRS_TRIM_X, AHRS_TRIM_Y, 0); RAW_IMU
+    has no trim (autopilot_facts.md §1.4)."""
+    truth = Truth.default()
+    truth.rig = {}
+    state = tmp_path / "state"
+    state.mkdir()
+    trim = (0.05, -0.03)  # rad
+    (state / "params-ardupilot.json").write_text(json.dumps({"AHRS_TRIM_X": trim[0], "AHRS_TRIM_Y": trim[1]}))
+    with run_bench(truth=write_truth(tmp_path, truth), speedup=SPEEDUP, workdir=state) as bench:
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_ATTITUDE, 50) == mavlink.MAV_RESULT_ACCEPTED
+        time.sleep(3.0 / SPEEDUP)
+        drain(conn)
+        level = collect(conn, "ATTITUDE", 5)[-1]
+    roll, pitch = believed_roll_pitch(truth, (0.0, 0.0, 0.0))
+    autopilot_body = Rotation.from_euler("ZYX", [level.yaw, 0.0, 0.0]) * Rotation.from_euler(
+        "ZYX", [0.0, math.radians(pitch), math.radians(roll)]
+    )
+    vehicle = autopilot_body * Rotation.from_euler("ZYX", [0.0, trim[1], trim[0]]).inv()
+    expected = np.degrees(vehicle.as_euler("ZYX")[::-1])
+    assert math.degrees(level.roll) == pytest.approx(expected[0], abs=0.5)
+    assert math.degrees(level.pitch) == pytest.approx(expected[1], abs=0.5)
+    assert abs(math.degrees(level.roll) - roll) > 2.0  # the 2.9 deg trim shows

@@ -1,0 +1,121 @@
+"""The verdict's cases on the virtual bench with datasheet-corner truths of our own (MPU-6050 class,
+PS-MPU-6000A: bias 50/80 mg and 20 deg/s, scale 3 %, cross-axis 2 %): what `mavcal calibrate` exits
+with, what stays on the vehicle and what the bundle says."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mavcal.mavlink_bridge import connect
+from mavcal.params import files
+from mavcal.sim.truth import Truth
+from tests.simbench import run_bench
+
+G = 9.80665
+BOARD = Rotation.from_euler("ZYX", [0.8, -1.2, 1.5], degrees=True).as_matrix()  #: body <- sensor, shared
+CORNER_OFFSET = np.array([0.05, -0.05, 0.08]) * G  #: zero-g offset corners, m/s²
+CORNER_GYRO_OFFSET = np.radians([20.0, -20.0, 20.0])  #: zero-rate offset corners, rad/s
+CORNER_SCALE = np.array([1.03, 0.97, 1.03])
+CROSS = 0.02
+SPEEDUP = 2  #: modest: at 3-5 a 2-core machine under load 9 starved the bench (heartbeats, parameter echoes)
+
+
+def _sym(a: float) -> np.ndarray:
+    return np.array([[0, a, -a], [a, 0, a], [-a, a, 0]])
+
+
+def corner_truth(path: Path, *, holdable: bool, chain_fault: str = "") -> Path:
+    """The seed-7 bench with its sensors replaced by datasheet corners. raw = M @ x + o, so a fit
+    K = M^-1: holdable means K = R D for the accels, R for the gyros, S R for the internal compass."""
+    truth = Truth.default(7).to_dict()
+    for i, imu in enumerate(truth["imu"]):
+        scale = CORNER_SCALE if i == 0 else 2 - CORNER_SCALE
+        accel = np.diag(scale) @ BOARD.T
+        gyro = BOARD.T
+        if not holdable:
+            accel = (np.eye(3) + _sym(CROSS)) @ accel
+            gyro = (np.eye(3) + _sym(CROSS)) @ np.diag(scale) @ BOARD.T
+        imu |= {
+            "accel_M": accel.tolist(),
+            "accel_o": ((-1) ** i * CORNER_OFFSET).tolist(),
+            "gyro_M": gyro.tolist(),
+            "gyro_o": ((-1) ** i * CORNER_GYRO_OFFSET).tolist(),
+        }
+    soft = np.eye(3) + np.diag([0.05, -0.05, 0.0]) + _sym(0.02)
+    truth["compass"][1] |= {"M": (BOARD.T @ np.linalg.inv(soft)).tolist()}  # internal: K = S @ R_board
+    truth["rig"] = {}  # an ideal rig: the level measured is the firmware's, not the rig's zero error
+    truth["fc"]["chain_fault"] = chain_fault
+    path.write_text(Truth.from_dict(truth).dumps())
+    return path
+
+
+def _calibrate(tmp_path: Path, truth: Path) -> tuple[int, Path, dict[str, float]]:
+    """Run `mavcal calibrate` on the bench; the exit code, the bundle and every parameter left on the vehicle."""
+    out = tmp_path / "session"
+    with run_bench(truth=truth, speedup=SPEEDUP) as bench:
+        proc = subprocess.run(
+            [sys.executable, "-m", "mavcal", "calibrate", "--fc", bench.fc, "--rig", bench.serial]
+            + ["--out", str(out), "--quiet"],
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+        assert "Traceback" not in proc.stderr, proc.stderr
+        with connect(bench.fc, timeout=60) as vehicle:
+            now = vehicle.params.fetch_all()
+    return proc.returncode, out, now
+
+
+def _same(a: dict[str, float], b: dict[str, float]) -> bool:
+    return {n: files.format_value(v) for n, v in a.items()} == {n: files.format_value(b[n]) for n in a}
+
+
+def _bundle(out: Path) -> tuple[dict, dict, dict]:
+    return tuple(json.loads((out / f"{name}.json").read_text()) for name in ("result", "verification", "calibration"))
+
+
+def test_good_and_holdable_board_is_kept_within_the_prediction(tmp_path):
+    code, out, now = _calibrate(tmp_path, corner_truth(tmp_path / "truth.toml", holdable=True))
+    result, verification, calibration = _bundle(out)
+    assert code == 0, result["error"]
+    uploaded = files.read(out / "params" / "params.json").values
+    assert _same(uploaded, now) and not result["restored"]
+    verdict = verification["verdict"]
+    assert verdict["outcome"] == "kept" and verdict["passed"] and not verdict["mismatches"]
+    for row in verification["maneuvers"]:  # the issue's bound: within the predicted residual + 0.3 deg
+        assert row["autopilot_after"]["rms_deg"] <= row["ekf_predicted"]["rms_deg"] + 0.3, row["name"]
+    assert verification["level"]["autopilot_after"]["tilt_deg"] <= 0.05  # the level trim holds level
+    assert calibration["outcome"]["exit_code"] == 0 and "projection" in calibration
+
+
+def test_good_but_not_fully_holdable_board_passes_saying_what_remains(tmp_path):
+    code, out, now = _calibrate(tmp_path, corner_truth(tmp_path / "truth.toml", holdable=False))
+    result, verification, _ = _bundle(out)
+    assert code == 0, result["error"]
+    assert _same(files.read(out / "params" / "params.json").values, now) and not result["restored"]
+    verdict = verification["verdict"]
+    assert verdict["outcome"] == "kept" and verdict["remains"]
+    assert any("cannot hold gyro 1's" in r and "scale" in r for r in verdict["remains"])
+    assert "what remains: " in verdict["message"]
+    assert verdict["autopilot_after_rms_deg"] < verdict["autopilot_before_rms_deg"]
+
+
+def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismatch_and_restored(tmp_path):
+    code, out, now = _calibrate(
+        tmp_path, corner_truth(tmp_path / "truth.toml", holdable=True, chain_fault="accel_offset_sign")
+    )
+    result, verification, calibration = _bundle(out)
+    assert code == 8, result["error"]
+    assert result["restored"] and "restored from the backup" in result["error"]
+    backup = files.read(next((out / "params").glob("backup-*.params"))).values
+    assert _same({n: v for n, v in backup.items() if n in now}, now)
+    verdict = verification["verdict"]
+    assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
+    assert "mapping does not match this firmware" in result["error"]
+    assert calibration["outcome"]["exit_code"] == 8
