@@ -97,6 +97,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="rebuild a session's report.html")
     p.add_argument("session", type=Path)
     p.set_defaults(func=_report)
+    p = sub.add_parser("export", help="export a session's full model (Kalibr/OpenVINS IMU YAML or plain JSON)")
+    p.add_argument("session", type=Path)
+    p.add_argument("--format", choices=["kalibr", "json"], default="kalibr", dest="fmt")
+    p.add_argument("--out", type=Path, help="file to write (default: in the session folder)")
+    p.set_defaults(func=_export)
     from mavcal.cli import fleet as fleet_cli
 
     fleet_cli.register(sub)
@@ -148,4 +153,11 @@ def _report(args: argparse.Namespace) -> int:
     from mavcal.service.report import build_report
 
     print(f"report: {build_report(args.session)}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from mavcal.service.export import export
+
+    print(f"exported: {export(args.session, args.fmt, args.out)}")
     return 0
