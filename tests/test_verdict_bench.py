@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from mavcal.mavlink_bridge import connect
@@ -23,6 +24,7 @@ CORNER_OFFSET = np.array([0.05, -0.05, 0.08]) * G  #: zero-g offset corners, m/s
 CORNER_GYRO_OFFSET = np.radians([20.0, -20.0, 20.0])  #: zero-rate offset corners, rad/s
 CORNER_SCALE = np.array([1.03, 0.97, 1.03])
 CROSS = 0.02
+pytestmark = pytest.mark.timeout(900)  #: a whole calibration each, at a modest speed-up
 SPEEDUP = 2  #: modest: at 3-5 a 2-core machine under load 9 starved the bench (heartbeats, parameter echoes)
 
 

@@ -3,8 +3,12 @@
 (a) the calibration itself: mavcal's EKF with the full fit on the after phase, against the thresholds;
 (b) what the firmware can hold: the predicted error per maneuver (the before phase sent through the
     projected chain, ``ekf_predicted``) and what the projection says is lost;
-(c) the autopilot's own ATTITUDE after the upload against that prediction (within TOLERANCE_DEG RMS on
-    every maneuver) and against its own before.
+(c) the autopilot after the upload against that prediction and against its own before. The mapping is
+    checked on what the FC sends: mavcal's EKF on the after phase as sent (``ekf_after``) within
+    TOLERANCE_DEG RMS of the prediction on every maneuver. One estimator on both sides, so what is compared
+    is the parameters' effect, not how an estimator reacts to what the firmware cannot hold (the bench's
+    autopilot filter and mavcal's EKF differ by up to 0.33 deg RMS there on a 2 %-cross-axis board). The
+    autopilot's own ATTITUDE is reported against the prediction and decides "worse than before".
 The upload is kept when (a) passes and (c) matches and is not worse than before; a mismatch means the
 parameter mapping does not do on this firmware what mavcal's model of it says (exit 8), worse than
 before or a failed calibration exit 6; both restore the backup. A board whose errors the firmware
@@ -21,8 +25,8 @@ from rich.table import Table
 
 from mavcal.errors import MappingError, VerificationError
 
-#: How far (deg RMS per maneuver) the autopilot's ATTITUDE may be above the predicted error (autopilot_after
-#: vs ekf_predicted: two estimators on two recordings of one plan), and how much worse than before it may be.
+#: How far (deg RMS per maneuver) what the FC sends after the upload may be above the prediction (ekf_after vs
+#: ekf_predicted: one estimator on two recordings of one plan), and the autopilot worse than its before.
 TOLERANCE_DEG = 0.3
 #: outcomes: the first two pass; the others fail and put the backup back if anything was uploaded
 #: A lost matrix element counts as lost (not fit noise) above this many of its 1-sigma.
@@ -45,7 +49,8 @@ class Verdict:
     remains: tuple[str, ...]  #: (b) what the firmware cannot hold, one sentence per sensor
     autopilot_before_rms_deg: float  #: (c) worst maneuvers of the autopilot's ATTITUDE
     autopilot_after_rms_deg: float
-    mismatches: tuple[str, ...]  #: (c) maneuvers where the autopilot after exceeds the prediction + tolerance
+    mismatches: tuple[str, ...]  #: (c) maneuvers where what the FC sends exceeds the prediction + tolerance
+    autopilot_excess_deg: float  #: (c) the autopilot's ATTITUDE above the prediction, worst maneuver (reported)
     tolerance_deg: float
     uploaded: bool
     outcome: str  #: KEPT, NOT_UPLOADED, FAILED, MISMATCH or WORSE
@@ -100,11 +105,13 @@ def judge(
     uploaded = bool(verification.get("uploaded"))
     full, predicted = summary["ekf_full_fit"], summary["ekf_predicted"]
     before, after = summary["autopilot_before"], summary["autopilot_after"]
-    mismatches = []
+    mismatches, excess = [], []
     for row in verification["maneuvers"]:
-        got, want = row.get("autopilot_after"), row.get("ekf_predicted")
+        got, want, own = row.get("ekf_after"), row.get("ekf_predicted"), row.get("autopilot_after")
         if uploaded and got and want and not got["rms_deg"] <= want["rms_deg"] + tolerance:
             mismatches.append(f"{row['name']}: {got['rms_deg']:.2f} deg RMS, predicted {want['rms_deg']:.2f}")
+        if uploaded and own and want:
+            excess.append(own["rms_deg"] - want["rms_deg"])
     parts = dict(
         calibration_rms_deg=_worst(full),
         calibration_max_deg=_worst(full, "max_deg"),
@@ -114,6 +121,7 @@ def judge(
         autopilot_before_rms_deg=_worst(before),
         autopilot_after_rms_deg=_worst(after),
         mismatches=tuple(mismatches),
+        autopilot_excess_deg=max(excess, default=float("nan")),
         tolerance_deg=tolerance,
         uploaded=uploaded,
     )
@@ -139,8 +147,9 @@ def judge(
     elif mismatches:
         outcome = MISMATCH
         message = (
-            f"{c}, not what the uploaded parameters should give (predicted + {tolerance:g} deg) on "
-            f"{'; '.join(mismatches)}: the parameter mapping does not match this firmware"
+            f"what the FC sends after the upload is not what the uploaded parameters should give (mavcal's EKF, "
+            f"predicted + {tolerance:g} deg) on {'; '.join(mismatches)}: the parameter mapping does not match this "
+            f"firmware ({c})"
         )
     elif parts["autopilot_after_rms_deg"] > parts["autopilot_before_rms_deg"] + tolerance:
         outcome, message = WORSE, f"{c}: worse than before by more than {tolerance:g} deg"
@@ -216,8 +225,9 @@ def verdict_lines(v: dict) -> list[str]:
     if v["uploaded"]:
         lines.append(
             f"(c) the autopilot after the upload: {v['autopilot_after_rms_deg']:.2f} deg RMS "
-            f"(before {v['autopilot_before_rms_deg']:.2f}), within the prediction + {v['tolerance_deg']:g} deg on "
-            + ("every maneuver" if not v["mismatches"] else "no: " + "; ".join(v["mismatches"]))
+            f"(before {v['autopilot_before_rms_deg']:.2f}; at most {v['autopilot_excess_deg']:+.2f} deg from the "
+            f"prediction); what the FC sends within the prediction + {v['tolerance_deg']:g} deg on "
+            + ("every maneuver" if not v["mismatches"] else "not on: " + "; ".join(v["mismatches"]))
         )
     lines.append(f"verdict: {v['outcome']}")
     return lines

@@ -32,6 +32,7 @@ def _verification(full: float, predicted: list[float], before: float, after: lis
         "ekf_predicted": predicted,
         "autopilot_before": [before] * len(names),
         "autopilot_after": after,
+        "ekf_after": after,  # the FC's data as sent, as mavcal's EKF sees them
     }
     rows = [
         {"name": n, **{s: {"rms_deg": v[k], "max_deg": 2 * v[k]} for s, v in stats.items()}}
@@ -101,3 +102,13 @@ def test_a_loss_counts_only_above_three_sigma_of_the_fit():
     projection = project("ardupilot", {("acc", 0): Affine3(k, [0.1, 0, 0])}, ap_params)
     assert significant_losses(projection, {("acc", 0): _fit(k, 0.001)}) == [projection.losses[0].message]
     assert significant_losses(projection, {("acc", 0): _fit(k, 0.01)}) == []  # 2 % is within 3 sigma of 1 %
+
+
+def test_the_autopilot_filter_above_the_prediction_is_no_mismatch_when_what_the_fc_sends_matches():
+    """The bench's case of a 2 %-cross-axis board: the FC's own filter reacts to what it cannot hold by up to
+    0.33 deg RMS more than mavcal's EKF, while the data it sends are what the parameters predict."""
+    v = _verification(0.2, [0.35, 0.36], 7.0, [0.32, 0.34])
+    v["maneuvers"][0]["autopilot_after"] = {"rms_deg": 0.68, "max_deg": 1.2}
+    v["summary"]["autopilot_after"] = {"rms_deg": 0.68, "max_deg": 1.2}
+    verdict = judge(v, REMAINS, LIMITS, "ArduPilot")
+    assert verdict.outcome == KEPT and verdict.autopilot_excess_deg == pytest.approx(0.33)
