@@ -23,8 +23,9 @@ from mavcal.params.autopilot import autopilot
 from mavcal.service.fitting import to_raw
 from mavcal.service.phase import Phase
 
-#: The encoders read level within this (rad): the held level poses, not a move passing through level.
-LEVEL_RAD = np.deg2rad(0.01)
+#: The encoders read the opening level pose within this (rad): the held level poses, not a move passing
+#: through level (under an encoder step, 0.088 deg).
+LEVEL_RAD = np.deg2rad(0.05)
 
 
 def ekf_check(
@@ -73,11 +74,14 @@ def ekf_check(
 
 def level_tilt(check: AttitudeCheck | None) -> dict:
     """The tilt error on the level poses, where it matters most in flight: the median roll and pitch error
-    over every instant the encoders read level (within LEVEL_RAD), and their combined tilt, in deg."""
+    over every instant the encoders read the opening level pose (within LEVEL_RAD), and their combined
+    tilt, in deg."""
     nan = {"roll_deg": float("nan"), "pitch_deg": float("nan"), "tilt_deg": float("nan")}
     if check is None:
         return nan
-    level = np.max(np.abs(check.reference), axis=1) < LEVEL_RAD
+    # the plan opens level: the level poses are where the encoders read what they read first (a rig that
+    # calibrated itself has its own errors in the reference, so "level" is not exactly zero)
+    level = np.max(np.abs(wrap(check.reference - check.reference[0])), axis=1) < LEVEL_RAD
     if not level.any():
         return nan
     err = np.rad2deg(wrap(check.estimate[level, :2] - check.reference[level, :2]))
