@@ -230,7 +230,8 @@ def rescore(bundle: Path, truth_path: Path) -> dict:
         fit = fit_phase(data, opts, rig_config.from_dict(manifest["rig_config"]))
         held = {**backup, **projection["values"]}
         before, after = (load_phase(bundle, name, sources) for name in ("verify_before", "verify_after"))
-        verification, _ = verify(fit, before, after, flavour, backup, held, noise_reports(data), truth.earth.gravity)
+        noise = noise_reports(data)
+        verification, _ = verify(fit, before, after, flavour, backup, held, held, noise, truth.earth.gravity)
         write_json(bundle / "verification.json", verification)
     return score_bundle(row, bundle, truth)
 
