@@ -71,7 +71,7 @@ def test_the_previous_unversioned_calibration_json_is_read():
     assert record.autopilot == "ardupilot" and record.sensors["gyro0"].b == [0.01, 0, 0]
     assert record.sensors["gyro0"].details == {"sensor": "gyro", "instance": 0}
     assert record.projection == {"values": {"INS_GYROFFS_X": 0.01}} and record.upload is None
-    added = {"format_version": FORMAT_VERSION, "upload": None, "outcome": None, "rig": None}
+    added = {"format_version": FORMAT_VERSION, "upload": None, "outcome": None, "rig": None, "learned_by_firmware": {}}
     assert record.to_dict() == previous | added
 
 
