@@ -213,6 +213,7 @@ def _tlog_seed() -> bytes:
         else:
             msg = mavutil.mavlink.MAVLink_raw_imu_message(i * 10_000, 1, 2, 4096, 3, 4, 5, 6, 7, 8, 0, 25)
         out += int(t * 1e6).to_bytes(8, "big") + msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256  # pack() alone does not count (send() does)
     return bytes(out)
 
 
@@ -259,7 +260,8 @@ def _bundle(tmp_path: Path) -> Path:
 
     bundle = tmp_path / "bundle"
     bundle.mkdir()
-    files.write(bundle / "backup.json", PARAMS, types=TYPES)
+    (bundle / "params").mkdir()
+    files.write(bundle / "params" / "backup.json", PARAMS, types=TYPES)
     manifest = {
         "fc": "udp:127.0.0.1:14550", "backup": "backup.json", "identity": {"autopilot": "ardupilot", "sysid": 1},
         "options": {"gravity": 9.80665, "field_intensity": 0.5},

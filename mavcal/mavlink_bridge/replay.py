@@ -62,13 +62,20 @@ def replay(tlog_path: str | Path, *, sysid: int | None = None, sources: tuple[st
     if not path.is_file():
         raise InputError(f"tlog {path} does not exist")
     messages = _read(path)
-    target = None
-    for msg in messages:
-        if msg.get_type() == "HEARTBEAT" and is_autopilot(msg) and (sysid is None or msg.get_srcSystem() == sysid):
-            target = (msg.get_srcSystem(), msg.get_srcComponent())
-            break
-    if target is None:
-        raise InputError(f"tlog {path}: no autopilot heartbeat in {len(messages)} messages")
+    autopilots = {
+        (msg.get_srcSystem(), msg.get_srcComponent()): None
+        for msg in messages
+        if msg.get_type() == "HEARTBEAT" and is_autopilot(msg)
+    }  # in order of appearance
+    chosen = [a for a in autopilots if sysid is None or a[0] == sysid]
+    if not chosen:
+        which = "" if sysid is None else f" with sysid {sysid}"
+        seen = f" (autopilot sysids: {', '.join(str(a[0]) for a in autopilots)})" if autopilots else ""
+        raise InputError(f"tlog {path}: no autopilot heartbeat{which} in {len(messages)} messages{seen}")
+    if len({a[0] for a in chosen}) > 1:  # fitting whichever came first fitted the wrong vehicle, exit 0
+        ids = ", ".join(str(a[0]) for a in chosen)
+        raise InputError(f"tlog {path}: autopilots with sysids {ids} in one recording; choose one (--fc-sysid)")
+    target = chosen[0]
     store = SampleStore(sources)
     for msg in messages:
         if (msg.get_srcSystem(), msg.get_srcComponent()) == target:

@@ -35,14 +35,15 @@ class Phase:
     param_values: list[tuple[float, str, float]] = field(default_factory=list)
 
 
-def load_phase(bundle: Path, name: str, sources: tuple[str, ...]) -> Phase:
-    """``sources``: the IMU messages the series may come from, most preferred first (the firmware's choice)."""
+def load_phase(bundle: Path, name: str, sources: tuple[str, ...], sysid: int | None = None) -> Phase:
+    """``sources``: the IMU messages the series may come from, most preferred first (the firmware's choice);
+    ``sysid``: the vehicle's (other autopilots recorded on the same link are ignored)."""
     from mavcal.mavlink_bridge import replay
 
     tlog, rig_path = bundle / f"{name}.tlog", bundle / f"rig_{name}.npz"
     if not tlog.exists() or not rig_path.exists():
         raise InputError(f"{bundle}: the {name} phase is missing ({tlog.name} and {rig_path.name} are needed)")
-    rep = replay(tlog, sources=sources)
+    rep = replay(tlog, sources=sources, sysid=sysid)
     series = {}
     for sensor in SENSORS:
         for instance in range(3):

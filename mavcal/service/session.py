@@ -241,7 +241,7 @@ class _Session:
         finally:
             rec.stop()
         save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
-        return load_phase(self.bundle, name, self.sources)
+        return load_phase(self.bundle, name, self.sources, self.result.identity.get("sysid"))
 
     def _read_in_force(self, vehicle, phase: str) -> None:
         """The parameters in force for a phase: the backup (and the upload), with the values the firmware
@@ -450,7 +450,8 @@ def refit(session: Path) -> Path:
     fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
     opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
     autopilot = manifest.table("identity").get("autopilot", str, choices=AUTOPILOT_NAMES)
-    phase = load_phase(session, "calibration", autopilot_of(autopilot).imu_sources)
+    sysid = manifest.table("identity").get("sysid", int, None, lo=1, hi=255)
+    phase = load_phase(session, "calibration", autopilot_of(autopilot).imu_sources, sysid)
     from mavcal.rig import config as rig_config
 
     if "rig_config" not in manifest:
