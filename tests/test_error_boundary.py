@@ -176,3 +176,16 @@ def test_a_foreign_backup_restores_nothing_and_says_so(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2, err
     assert "px4.params: none of its 2 parameters exist on this vehicle (sysid 1, ardupilot)" in err
+
+
+def test_fc_commands_bind_to_one_sysid_and_print_it(tmp_path, capsys):
+    backup = tmp_path / "backup.params"
+    files.write(backup, {"INS_ACCOFFS_X": 0.0}, types={"INS_ACCOFFS_X": 9})
+    with run_bench(speedup=3) as bench:
+        assert main(["params", "export", str(tmp_path / "all.json"), "--fc", bench.fc, "--fc-sysid", "1"]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith("vehicle: sysid 1 component 1, ardupilot, uid ") and "wrote " in out
+        code = main(["params", "restore", str(backup), "--fc", bench.fc, "--fc-sysid", "7", "--timeout", "3"])
+        assert code == 3 and "7" in capsys.readouterr().err  # the bench is sysid 1: nothing answers as 7
+    with pytest.raises(SystemExit):
+        main(["params", "restore", str(backup), "--fc", "udp:1", "--signing-key", "k", "--signing-key-file", "f"])

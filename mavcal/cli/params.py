@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", type=Path, nargs="?", help="a parameter file to convert (or use --fc)")
     p.add_argument("out", type=Path)
     p.add_argument("--fc", help="read every parameter from this vehicle instead, e.g. udpin:127.0.0.1:14550")
+    _vehicle_options(p)
     p.add_argument("--format", choices=["mission_planner", "mavproxy", "qgc", "json"], help="override OUT's suffix")
     p.set_defaults(func=_export)
 
@@ -50,9 +51,30 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _fc(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fc", required=True, help="the vehicle's connection, e.g. udpin:127.0.0.1:14550")
+    _vehicle_options(p)
+
+
+def _vehicle_options(p: argparse.ArgumentParser) -> None:
+    """Which vehicle on the link, and how to talk to it: shared by every FC command of this room."""
+    p.add_argument("--fc-sysid", type=int, metavar="N", help="the vehicle's MAVLink system id when several answer")
+    key = p.add_mutually_exclusive_group()
+    key.add_argument("--signing-key", metavar="KEY", help="MAVLink 2 signing: 64 hex digits or a passphrase")
+    key.add_argument("--signing-key-file", type=Path, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument(
         "--timeout", type=_seconds, default=10.0, help="seconds to wait for the heartbeat (default 10)"
     )
+
+
+def _connect(args: argparse.Namespace, fc: str):
+    """The vehicle of ``fc`` (``--fc-sysid``, signing), its sysid and identity printed: one vehicle per command."""
+    from mavcal.mavlink_bridge import connect
+    from mavcal.mavlink_bridge.vehicle import key_from_text
+
+    key = key_from_text(args.signing_key) if args.signing_key is not None else args.signing_key_file
+    vehicle = connect(fc, sysid=args.fc_sysid, timeout=getattr(args, "timeout", 10.0), signing_key=key)
+    ident = vehicle.identity
+    print(f"vehicle: sysid {ident.sysid} component {ident.compid}, {ident.autopilot}, uid {ident.uid}", flush=True)
+    return vehicle
 
 
 def _seconds(text: str) -> float:
@@ -84,9 +106,7 @@ def _export(args: argparse.Namespace) -> int:
     if (args.source is None) == (args.fc is None):
         raise InputError("params export: give either a SOURCE file or --fc, not both")
     if args.fc:
-        from mavcal.mavlink_bridge import connect
-
-        with connect(args.fc) as vehicle:
+        with _connect(args, args.fc) as vehicle:
             values, types = vehicle.params.fetch_all(), dict(vehicle.params.types)
             ids = {"sysid": vehicle.identity.sysid, "compid": vehicle.identity.compid}
     else:
@@ -98,14 +118,13 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _restore(args: argparse.Namespace) -> int:
-    from mavcal.mavlink_bridge import connect
     from mavcal.params import files
     from mavcal.params.upload import restore
 
     saved = files.read(args.backup).values  # refuse a malformed or empty backup before connecting
     if not saved:
         raise InputError(f"{args.backup}: no parameters in it; nothing to restore")
-    with connect(args.fc, timeout=args.timeout) as vehicle:
+    with _connect(args, args.fc) as vehicle:
         if not set(saved) & set(vehicle.params.fetch_all()):
             ident = vehicle.identity
             raise InputError(
@@ -118,14 +137,13 @@ def _restore(args: argparse.Namespace) -> int:
 
 
 def _upload(args: argparse.Namespace) -> int:
-    from mavcal.mavlink_bridge import connect
     from mavcal.params import files
     from mavcal.params.autopilot import autopilot
     from mavcal.params.upload import upload
 
     if not args.session.is_dir():
         raise InputError(f"{args.session} is not a session folder")
-    with connect(args.fc, timeout=args.timeout) as vehicle:
+    with _connect(args, args.fc) as vehicle:
         name = autopilot(vehicle.identity.autopilot).param_files[0]
         path = args.session / "params" / name
         if not path.is_file():

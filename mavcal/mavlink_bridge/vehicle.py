@@ -60,6 +60,14 @@ def load_signing_key(source: bytes | str | Path | None = None) -> bytes | None:
         text = os.environ.get(SIGNING_ENV, "").strip()
         if not text:
             return None
+    return key_from_text(text)
+
+
+def key_from_text(text: str) -> bytes:
+    """64 hex digits as the key itself, anything else a passphrase hashed with SHA-256 (as MAVProxy)."""
+    text = text.strip()
+    if not text:
+        raise InputError("the signing key is empty")
     try:
         key = bytes.fromhex(text)
         if len(key) == 32:
