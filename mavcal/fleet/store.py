@@ -195,6 +195,11 @@ class Store:
         try:
             self.engine = create_engine(url, connect_args=connect_args)
             _create_schema(self.engine)
+        except ImportError as exc:  # e.g. postgresql+psycopg:// without psycopg installed
+            raise InputError(
+                f"store {_safe(url)}: its database driver is not installed ({exc.name}; for PostgreSQL: "
+                "pip install 'mavcal[postgres]')"
+            ) from exc
         except (ArgumentError, NoSuchModuleError) as exc:
             raise InputError(f"store URL {url!r} is not a valid SQLAlchemy URL: {exc}") from exc
         except OperationalError as exc:

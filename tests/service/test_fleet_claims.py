@@ -141,3 +141,15 @@ def test_a_new_store_opened_by_many_at_once_gets_its_schema_once(tmp_path, store
         for thread in threads:
             thread.join(60)
         assert errors == [], errors
+
+
+def test_a_store_url_whose_driver_is_missing_is_an_input_error():
+    """It was a ModuleNotFoundError traceback (e.g. postgresql+psycopg:// without psycopg)."""
+    import importlib.util
+
+    from mavcal.errors import InputError
+
+    if importlib.util.find_spec("pg8000") is not None:
+        pytest.skip("pg8000 is installed here")
+    with pytest.raises(InputError, match=r"database driver is not installed \(pg8000; for PostgreSQL"):
+        Store("postgresql+pg8000://user:secret@127.0.0.1:1/x")
