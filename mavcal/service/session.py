@@ -91,7 +91,9 @@ def calibrate(
         _write_calibration(bundle, result, emit.phase)
         raise UserAbort(result.error + _restored_note(result)) from exc
     except MavcalError as exc:
-        result.error, result.exit_code = str(exc) + _restored_note(result), exc.exit_code
+        restore_failed = result.error  # set by _restore when putting the backup back failed too: keep it
+        note = f"; {restore_failed}" if restore_failed else _restored_note(result)
+        result.error, result.exit_code = str(exc) + note, exc.exit_code
     _write_result(bundle, result)
     _write_calibration(bundle, result, emit.phase)
     if (bundle / "manifest.json").exists():

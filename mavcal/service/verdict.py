@@ -140,17 +140,17 @@ def judge(
         else f"; {autopilot} holds the whole calibration (what it cannot hold is within the fit's noise)"
     )
     ok = parts["calibration_rms_deg"] <= thresholds[0] and parts["calibration_max_deg"] <= thresholds[1]
-    if not ok:
-        outcome, message = FAILED, f"{a}: above the thresholds"
-    elif not uploaded:
-        outcome, message = NOT_UPLOADED, f"{a}; {b} (not uploaded){why}"
-    elif mismatches:
+    if uploaded and mismatches:  # first: mavcal's model of the chain is wrong, so (a), computed through it, is too
         outcome = MISMATCH
         message = (
             f"what the FC sends after the upload is not what the uploaded parameters should give (mavcal's EKF, "
             f"predicted + {tolerance:g} deg) on {'; '.join(mismatches)}: the parameter mapping does not match this "
             f"firmware ({c})"
         )
+    elif not ok:
+        outcome, message = FAILED, f"{a}: above the thresholds"
+    elif not uploaded:
+        outcome, message = NOT_UPLOADED, f"{a}; {b} (not uploaded){why}"
     elif parts["autopilot_after_rms_deg"] > parts["autopilot_before_rms_deg"] + tolerance:
         outcome, message = WORSE, f"{c}: worse than before by more than {tolerance:g} deg"
     else:

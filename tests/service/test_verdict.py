@@ -112,3 +112,10 @@ def test_the_autopilot_filter_above_the_prediction_is_no_mismatch_when_what_the_
     v["summary"]["autopilot_after"] = {"rms_deg": 0.68, "max_deg": 1.2}
     verdict = judge(v, REMAINS, LIMITS, "ArduPilot")
     assert verdict.outcome == KEPT and verdict.autopilot_excess_deg == pytest.approx(0.33)
+
+
+def test_a_mapping_mismatch_comes_before_a_calibration_judged_through_that_mapping():
+    """The full-fit check of the after phase undoes the chain with mavcal's model of it: with a wrong model
+    (the bench's wrong offset sign) it fails too, and the cause to report is the mapping."""
+    v = judge(_verification(20.6, [0.06, 0.07], 7.0, [20.6, 14.7]), [], LIMITS, "ArduPilot")
+    assert v.outcome == MISMATCH and v.error().exit_code == 8 and not v.calibration_ok
