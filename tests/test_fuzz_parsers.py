@@ -13,6 +13,7 @@ import os
 import random
 import signal
 import time
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -129,7 +130,7 @@ def _on_alarm(signum, frame):
 def fuzz(tmp_path: Path, name: str, seed: bytes, read: Callable[[Path], object], tree=None, dump=None, names=()) -> int:
     """Read mutants of ``seed`` for SECONDS; returns how many were tried. Fails on the first crash.
     A refusal must name the file (or one of ``names``: the file it points to)."""
-    rng = random.Random(hash(name) & 0xFFFF)
+    rng = random.Random(zlib.crc32(name.encode()))  # the same mutants on every run
     path = tmp_path / name
     path.write_bytes(seed)
     read(path)  # the seed itself is valid

@@ -447,7 +447,10 @@ def refit(session: Path) -> Path:
     from mavcal.service.bundle import read_table
 
     manifest = read_table(session / "manifest.json")
-    backup = files.read(session / "params" / Path(manifest.get("backup", str)).name).values  # written by write_backup
+    name = Path(manifest.get("backup", str)).name
+    if not 0 < len(name) <= 255:
+        raise manifest.fail("backup must name a file of the bundle's params/ folder")
+    backup = files.read(session / "params" / name).values  # written by write_backup
     options = manifest.table("options")
     fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
     opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
