@@ -12,7 +12,7 @@ the rig, a search too narrow) the alignment fails with a FitQualityError that sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from scipy.optimize import linprog
@@ -28,6 +28,9 @@ STILL_RATE = np.deg2rad(0.5)
 MIN_MATCH = 0.7
 #: The share of the rig's plan the FC's samples may miss at its ends (the last still pose's tail)
 MAX_UNCOVERED = 0.05
+#: +- s searched for the shift: a stream that backs up on a host short of CPU arrives seconds late
+#: throughout (SITL over TCP beside three more: 2.15 s at its promptest, 4.6 s typical)
+SEARCH_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -53,16 +56,22 @@ class ClockAlignment:
     shift: float  #: s on the FC clock, from matching the rates
     match: float  #: correlation of the rig's rate with the gyro's at the shift (1: perfect)
     search: float  #: +- s searched
+    drift: float = 0.0  #: s per s: the shift grows by this over the plan (matched on each half of it)
+    t_ref: float = 0.0  #: FC s at which ``shift`` holds
 
     def fc_time(self, t_servo: np.ndarray) -> np.ndarray:
-        return self.fc.stamp(self.servo.host(t_servo)) + self.shift
+        base = self.fc.stamp(self.servo.host(t_servo))
+        return base + self.shift + self.drift * (base - self.t_ref)
 
 
-def lower_envelope(stamp: np.ndarray, host: np.ndarray) -> Envelope:
-    """The line under every (stamp, host - stamp) point that hugs them closest (a linear programme)."""
+def lower_envelope(stamp: np.ndarray, host: np.ndarray, rate: float | None = None) -> Envelope:
+    """The line under every (stamp, host - stamp) point that hugs them closest (a linear programme); with
+    ``rate`` given, the line of that slope under every point (its offset only)."""
     x, y = np.asarray(stamp, float), np.asarray(host, float) - np.asarray(stamp, float)
     if len(x) < 2 or np.ptp(x) <= 0:
         raise InputError("clock alignment: fewer than two distinct time stamps")
+    if rate is not None:
+        return Envelope(offset=float(np.min(y - rate * x)), rate=rate)
     centre, scale = x.mean(), np.ptp(x)
     u = (x - centre) / scale
     sol = linprog([-len(u), -u.sum()], A_ub=np.column_stack([np.ones_like(u), u]), b_ub=y, bounds=[(None, None)] * 2)
@@ -71,40 +80,80 @@ def lower_envelope(stamp: np.ndarray, host: np.ndarray) -> Envelope:
     return Envelope(offset=a - rate * centre, rate=rate)
 
 
-def align_rig(rig: RigLog, acc: Series, gyro: Series | None, *, search: float = 1.0, step: float = 0.002) -> RigLog:
-    """The rig log with ``t_fc`` set (its host times kept as they were), and the alignment in ``alignment``."""
+def align_rig(
+    rig: RigLog, acc: Series, gyro: Series | None, *, search: float = SEARCH_S, step: float = 0.002
+) -> RigLog:
+    """The rig log with ``t_fc`` set (its host times kept as they were), and the alignment in ``alignment``.
+
+    Samples whose servo clock did not advance since the previous one are dropped: their time is unknown
+    (the rig twin's Realtime Tick stands still while SITL sends no frames, and a loaded host polls on)."""
+    if rig.t_servo is not None and len(rig) > 1:
+        fresh = np.concatenate([[True], np.diff(np.asarray(rig.t_servo, float)) > 0])
+        if not fresh.all():
+            rig = RigLog(*(None if f is None else np.asarray(f)[fresh] for f in _fields_of(rig)))
     return rig_on_fc_clock(rig, alignment(rig, acc, gyro, search=search, step=step))
+
+
+def _fields_of(rig: RigLog) -> tuple:
+    """RigLog's fields in order, not copied (dataclasses.astuple would deep-copy the arrays)."""
+    return tuple(getattr(rig, f.name) for f in fields(rig))
 
 
 def rig_on_fc_clock(rig: RigLog, align: ClockAlignment) -> RigLog:
     return replace(rig, t_fc=align.fc_time(rig.t_servo))
 
 
-def alignment(rig: RigLog, acc: Series, gyro: Series | None, *, search: float = 1.0, step: float = 0.002):
+def alignment(rig: RigLog, acc: Series, gyro: Series | None, *, search: float = SEARCH_S, step: float = 0.002):
     """The ClockAlignment of a rig log to the FC samples of one stream (and the gyro to line up the motion)."""
     if rig.t_servo is None or len(rig) < 2:
         raise InputError("the rig log has no servo clock (recorded by an older mavcal?)")
     if len(acc) < 2:
         raise InputError("clock alignment: fewer than 2 FC samples")
     servo = lower_envelope(rig.t_servo, rig.t_host)
-    fc = lower_envelope(acc.t_fc, acc.t_host)
+    # the FC's clock runs at the servos' rate up to a drift the motion finds (_refined): its own envelope
+    # tilts when its stream backs up on a host short of CPU (TCP, no kernel receive stamps), theirs, polled
+    # one reply at a time, does not
+    fc = lower_envelope(acc.t_fc, acc.t_host, rate=servo.rate if gyro is not None else None)
     coarse = ClockAlignment(servo, fc, 0.0, float("nan"), search)
     t_rig = coarse.fc_time(rig.t_servo)
     if t_rig[-1] < acc.t_fc[0] or t_rig[0] > acc.t_fc[-1]:
         raise FitQualityError("clock alignment: the FC's samples do not overlap the rig log in time")
+    if gyro is not None:
+        coarse = _refined(coarse, t_rig, rig, gyro, search, step)
+        t_rig = coarse.fc_time(rig.t_servo)
     missing = max(0.0, acc.t_fc[0] - t_rig[0]) + max(0.0, t_rig[-1] - acc.t_fc[-1])
     if missing > MAX_UNCOVERED * (t_rig[-1] - t_rig[0]):
         raise FitQualityError(
             f"the FC's samples (FC {acc.t_fc[0]:.1f}-{acc.t_fc[-1]:.1f} s) miss {missing:.1f} s of the rig's plan "
             f"(FC {t_rig[0]:.1f}-{t_rig[-1]:.1f} s): the FC or its link fell behind; run the plan again"
         )
-    if gyro is None:
-        return coarse
-    shift, match = _match_rates(t_rig, rig, gyro, search, step)
-    return replace(coarse, shift=shift, match=match)
+    return coarse
 
 
-def _match_rates(t_rig: np.ndarray, rig: RigLog, gyro: Series, search: float, step: float) -> tuple[float, float]:
+def _refined(coarse: ClockAlignment, t_rig: np.ndarray, rig: RigLog, gyro: Series, search: float, step: float):
+    """The shift matched on each half of the plan, and the drift between them.
+
+    The FC's envelope took the servos' rate; their clocks differ by a crystal's drift (or the bench's
+    configured one). An FC stream over TCP to a host short of CPU (SITL beside its rig twin on a loaded
+    2-core machine) arrives ever later as a backlog grows: its own envelope tilted (seen: the servo clock at
+    1.735x host time, the FC's at 1.672x, both in fact SITL's). The motion does not tilt.
+    """
+    halves = [t_rig <= np.median(t_rig), t_rig > np.median(t_rig)]
+    try:
+        (s1, _), (s2, _) = (_match_rates(t_rig, rig, gyro, search, step, within=h) for h in halves)
+    except FitQualityError:  # a half without motion: one shift for the whole plan
+        shift, match = _match_rates(t_rig, rig, gyro, search, step)
+        return replace(coarse, shift=shift, match=match)
+    m1, m2 = (float(np.mean(t_rig[h])) for h in halves)
+    drift = (s2 - s1) / (m2 - m1)
+    tilted = replace(coarse, shift=s1, drift=drift, t_ref=m1)
+    shift, match = _match_rates(tilted.fc_time(rig.t_servo), rig, gyro, search, step)
+    return replace(tilted, shift=s1 + shift, match=match)
+
+
+def _match_rates(
+    t_rig: np.ndarray, rig: RigLog, gyro: Series, search: float, step: float, within: np.ndarray | None = None
+) -> tuple[float, float]:
     """The shift of the rig's times that best lines its rate up with the gyro's, and their correlation there.
 
     The rates are compared at the rig's own samples (each an exact present-velocity reading), the dense gyro
@@ -117,7 +166,7 @@ def _match_rates(t_rig: np.ndarray, rig: RigLog, gyro: Series, search: float, st
     still = rig_rate < STILL_RATE
     bias = np.median(np.column_stack([np.interp(t_rig[still], t, w[:, a]) for a in range(3)]), axis=0)
     gyro_rate = np.linalg.norm(w - bias, axis=1)
-    inside = (t_rig > t[0] + search) & (t_rig < t[-1] - search)
+    inside = (t_rig > t[0] + search) & (t_rig < t[-1] - search) & (True if within is None else within)
     if inside.sum() < 10:
         raise FitQualityError(f"clock alignment: the rig log is too short for a +-{search:g} s search")
     t_in, r_in = t_rig[inside], rig_rate[inside]

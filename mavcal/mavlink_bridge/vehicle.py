@@ -302,6 +302,13 @@ class Vehicle:
             state = "did not come back" if went_quiet else "never showed that it rebooted"
             raise LinkError(f"{link.endpoint.text}: the autopilot {state} within {timeout:g} s of the reboot command")
 
+    def catch_up(self, timeout: float = 15.0) -> bool:
+        """Wait until everything the FC sent before now has been received: one request answered behind it.
+
+        A stream that backs up on a host short of CPU (SITL over TCP, which keeps order) is still seconds
+        behind when the rig stops; the answer to a request sent now comes after all of it."""
+        return self._boot_time(wait=timeout) is not None
+
     def _boot_time(self, wait: float) -> float | None:
         """The FC's time since boot (s) from a requested SYSTEM_TIME, or None if none came."""
         link = self.link

@@ -47,6 +47,8 @@ ATTITUDE_RATES = {"ATTITUDE": 50.0}
 #: host seconds without a heartbeat after which the FC counts as gone (both send one a second of FC time;
 #: PX4 SITL in lockstep on a loaded 2-core machine was seen silent for 3.6 s, the bench for 5.2 s)
 LINK_TIMEOUT_S = 8.0
+#: host seconds to wait for the autopilot's first heartbeat
+CONNECT_TIMEOUT_S = 45.0
 
 
 class _Emitter:
@@ -147,7 +149,9 @@ class _Session:
         verify = plans.verify_plan()
         self.emit("connect")
         with Rig(rig_config) as rig:
-            vehicle = connect(self.opts.fc, sysid=self.opts.fc_sysid, timeout=15.0)
+            # a board may only start booting when the link opens (SITL does): its first heartbeat came 6 s
+            # after the connection on a loaded 2-core machine, and over 15 s with four starting at once
+            vehicle = connect(self.opts.fc, sysid=self.opts.fc_sysid, timeout=CONNECT_TIMEOUT_S)
             try:
                 self._identify(vehicle, rig_config, plan)
                 try:
@@ -239,6 +243,7 @@ class _Session:
                 return rec.count("acc", 0)
 
             log = rig.run(plan, fc_samples=fc_samples, on_progress=on_progress)
+            vehicle.catch_up()  # the FC's samples of the plan's last seconds may still be on their way
             self.shortfalls[name] = [str(s) for s in rec.rate_report() if not s.ok]
         finally:
             rec.stop()

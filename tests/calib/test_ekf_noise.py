@@ -129,6 +129,26 @@ def test_score_per_maneuver_and_heading_alignment():
     assert check.rms_deg == pytest.approx(0.3 / np.sqrt(3))
 
 
+def test_a_moving_heading_reference_is_aligned_per_maneuver_when_asked():
+    """An autopilot whose heading drifts 0.05 deg/s (EKF3 on SITL after converging): scored on the first pose
+    only the drift accumulates over the maneuvers; aligned on each maneuver's opening still time it is only
+    what drifts within one maneuver."""
+    t = np.arange(0, 40, 0.02)
+    ref = np.zeros((len(t), 3))
+    moving = np.zeros(len(t), bool)
+    for start in (5, 15, 25, 35):
+        ref[(t > start) & (t < start + 3), 0] = np.radians(30)  # four roll maneuvers, still between
+        moving |= (t > start) & (t < start + 3)
+    rig = RigLog(t, ref, np.zeros_like(ref), moving, np.zeros(len(t), int), t)
+    est = ref.copy()
+    est[:, 2] += np.radians(0.05) * t
+    once = score(t, est, rig)
+    each = score(t, est, rig, heading_per_maneuver=True)
+    assert once.maneuvers[-1].max_axis_deg[2] > 1.5  # 0.05 deg/s over 35 s
+    assert max(m.max_axis_deg[2] for m in each.maneuvers) < 0.5  # at most 10 s since an opening still time
+    assert each.maneuvers[0].rms_deg < once.maneuvers[-1].rms_deg
+
+
 def test_check_needs_overlapping_sensors(run):
     truths, (acc, gyro, mag, rig) = run
     late = replace(mag, t_fc=mag.t_fc + 1000.0, t_host=mag.t_host + 1000.0)
