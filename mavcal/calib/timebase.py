@@ -31,6 +31,9 @@ MAX_UNCOVERED = 0.05
 #: +- s searched for the shift: a stream that backs up on a host short of CPU arrives seconds late
 #: throughout (SITL over TCP beside three more: 2.15 s at its promptest, 4.6 s typical)
 SEARCH_S = 5.0
+#: The most two device clocks' rates (against the host's) may differ before the FC's envelope counts as tilted
+#: by a backed-up stream (crystals: 1e-4; the bench's faulty-link tests: 2e-3; starved SITL over TCP: 2.2e-2)
+MAX_RATE_GAP = 5e-3
 
 
 @dataclass(frozen=True)
@@ -110,10 +113,12 @@ def alignment(rig: RigLog, acc: Series, gyro: Series | None, *, search: float = 
     if len(acc) < 2:
         raise InputError("clock alignment: fewer than 2 FC samples")
     servo = lower_envelope(rig.t_servo, rig.t_host)
-    # the FC's clock runs at the servos' rate up to a drift the motion finds (_refined): its own envelope
-    # tilts when its stream backs up on a host short of CPU (TCP, no kernel receive stamps), theirs, polled
-    # one reply at a time, does not
-    fc = lower_envelope(acc.t_fc, acc.t_host, rate=servo.rate if gyro is not None else None)
+    fc = lower_envelope(acc.t_fc, acc.t_host)
+    if gyro is not None and abs(fc.rate - servo.rate) > MAX_RATE_GAP:
+        # no two device clocks differ that much: the FC's stream backed up on a host short of CPU (TCP, no
+        # kernel receive stamps) and its envelope tilted; the servos, polled one reply at a time, did not.
+        # Their rate, and the drift the motion finds (_refined)
+        fc = lower_envelope(acc.t_fc, acc.t_host, rate=servo.rate)
     coarse = ClockAlignment(servo, fc, 0.0, float("nan"), search)
     t_rig = coarse.fc_time(rig.t_servo)
     if t_rig[-1] < acc.t_fc[0] or t_rig[0] > acc.t_fc[-1]:
