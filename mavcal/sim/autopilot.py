@@ -449,8 +449,9 @@ class Autopilot:
             if int(msg.param1) not in (1, 3):
                 self._ack(t, cmd, UNSUPPORTED)
                 return
-            if self.fw.reboot_result != ACCEPTED:
-                self._ack(t, cmd, self.fw.reboot_result)
+            answer = {"accept": ACCEPTED, "deny": DENIED}.get(self.truth.fc.reboot, self.fw.reboot_result)
+            if answer != ACCEPTED:
+                self._ack(t, cmd, answer)
                 return
             self._ack(t, cmd, ACCEPTED)
             self.link.flush(t)

@@ -58,6 +58,8 @@ compass_start = 3.0           # ArduPilot: s after boot before the first compass
 sensors_start = 1.5           # ArduPilot: s after the first HEARTBEAT until the IMU registers (INS_ACC_ID 0 before)
 highres_mag_bug = false       # ArduPilot only: HIGHRES_IMU mag in microgauss, as the 4.7-dev snapshot of
                               # autopilot_facts.md sent it (fixed upstream by PR #32286)
+reboot = ""                   # the answer to MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "" = the flavour's (ArduPilot
+                              # accepts; PX4 denies, as PX4 SITL does), "accept" (a PX4 board) or "deny"
 chain_fault = ""              # a mapping error injected on purpose: "accel_offset_sign" = the firmware adds
                               # IMU 1's accel offset instead of subtracting it (tests the verdict's mismatch check)
 ```
@@ -235,6 +237,8 @@ class Link:
 
 #: fc.chain_fault values: none, or the firmware adding IMU 1's accel offset instead of subtracting it
 CHAIN_FAULTS = ("", "accel_offset_sign")
+#: fc.reboot values: the flavour's own answer, or accepted / denied whatever the flavour
+REBOOT_ANSWERS = ("", "accept", "deny")
 
 
 @dataclass
@@ -250,10 +254,13 @@ class Fc:
     compass_start: float = 3.0  #: s after boot before the first compass reading (zeros until then)
     sensors_start: float = 1.5  #: s after the first HEARTBEAT until the IMU registers (its ids read 0 before)
     highres_mag_bug: bool = False
+    reboot: str = ""
     chain_fault: str = ""
 
     def __post_init__(self) -> None:
         self.highres_mag_bug = bool(self.highres_mag_bug)
+        if self.reboot not in REBOOT_ANSWERS:
+            raise InputError(f"truth: fc.reboot must be one of {REBOOT_ANSWERS}, got {brief(self.reboot)}")
         if self.chain_fault not in CHAIN_FAULTS:
             raise InputError(f"truth: fc.chain_fault must be one of {CHAIN_FAULTS}, got {self.chain_fault!r}")
         try:

@@ -45,6 +45,9 @@ o = [-0.06, 0.1, -0.04]
 [fc]
 boot_delay = 0.5
 reboot_time = 2.0
+reboot = "accept"    # a PX4 board reboots on command (PX4 SITL denies it: tests/sitl)
+compass_start = 0.0  # these tests are about the chains, not the start-up (tests/sim/test_ardupilot_like_sitl.py)
+sensors_start = 0.0
 """
 
 SPEEDUP = 5.0
