@@ -116,7 +116,9 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     assert code == 8, result["error"]
     assert result["restored"] and "restored from the backup" in result["error"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
-    assert _same({n: v for n, v in backup.items() if n in now}, now)
+    assert backup["INS_GYR_CAL"] == 1  # so the restore's reboot relearns the gyro offsets, as every boot does
+    kept = {n: v for n, v in backup.items() if n in now and not n.startswith(("INS_GYROFFS_", "INS_GYR2OFFS_"))}
+    assert _same(kept, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
     assert "mapping does not match this firmware" in result["error"]

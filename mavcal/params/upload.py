@@ -208,12 +208,17 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
                 raise
             continue
         del pending[name]
+    expected = dict(values)
     if any(ap.needs_reboot(n) for n in values):
         try:
             vehicle.reboot(timeout=max(timeout, 30.0))
         except RebootRefused:
             pass  # it did not reboot for the upload either: the new values never acted, the old ones will
-    _read_back(vehicle, values)
+        else:  # a boot-time learner put back on (ArduPilot INS_GYR_CAL=1) relearns the gyro offsets at this boot
+            if any(values.get(n) == 1 for n in ap.boot_learners):
+                relearned = {n for i in ap.instances(values, "gyro") for n in ap.offset_names("gyro", i)}
+                expected = {n: v for n, v in values.items() if n not in relearned}
+    _read_back(vehicle, expected)
     return list(values)
 
 
