@@ -111,10 +111,10 @@ def _calibrate(args: argparse.Namespace) -> int:
     import contextlib
 
     from mavcal.cli.progress import ConsoleProgress
+    from mavcal.cli.verdict_table import print_verdict
     from mavcal.errors import InputError
     from mavcal.service.inputs import check_inputs, check_options
     from mavcal.service.session import calibrate
-    from mavcal.service.verdict import print_verdict
 
     if not args.sim and not args.fc:
         raise InputError("--fc is required (e.g. --fc udp:14550), or --sim for the virtual bench")
