@@ -42,6 +42,9 @@ class AttitudeSettings:
     still_rate: float = 0.03
     #: an excursion from the start pose smaller than this is no maneuver, rad
     min_excursion: float = np.deg2rad(2.0)
+    #: an excursion whose peak stays below this is no maneuver either (the verify plan's smallest is 15 deg):
+    #: its samples are scored with the neighbouring maneuvers (SITL: a 2 deg dip split pitch +30 in two), rad
+    min_amplitude: float = np.deg2rad(5.0)
     #: a gap in the rig log longer than this (FC s) while the plate moved leaves the reference unknown there
     max_reference_gap: float = 0.25
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -194,6 +197,7 @@ def score(
     away[: start.stop] = False
     runs = np.flatnonzero(np.diff(np.concatenate([[0], away.astype(int), [0]])))
     runs = runs.reshape(-1, 2)  # [begin, end) of each excursion
+    runs = runs[[np.abs(excursion[b:e]).max() >= settings.min_amplitude for b, e in runs]].reshape(-1, 2)
     maneuvers, count = [], {}
     for k, (b, e) in enumerate(runs):
         lo = start.stop if k == 0 else (runs[k - 1][1] + b) // 2

@@ -3,8 +3,8 @@ example_truth.parm on an ideal rig and two sensor truths of our own on two rig t
 1.5-3 deg crooked on the plate, joint zeros 0.2-0.4 deg off, 0.08-0.15 deg of backlash), plus one run
 interrupted (SIGINT) after its upload. They run two at a time, one SITL instance each (-I 1..4, speed-up 2):
 about twice the wall time of one run. ArduCopter as mavcal configures it cannot hold a crooked mount (no
-custom rotation while CUST_ROT_ENABLE is 0), so those runs must fail their verification and restore the
-vehicle; the fit and mavcal's own EKF must be right for every truth. Numbers: bench/sitl_ardupilot.py."""
+custom rotation while CUST_ROT_ENABLE is 0): those runs pass saying what remains (issue 13's verdict);
+the fit and mavcal's own EKF must be right for every truth. Numbers: bench/sitl_ardupilot.py."""
 
 from __future__ import annotations
 
@@ -41,17 +41,19 @@ def holdable(run: Run) -> bool:
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_calibrate_passes_where_arducopter_can_hold_the_fit_and_restores_where_not(runs, name):
+def test_calibrate_passes_and_says_what_arducopter_cannot_hold(runs, name):
+    """The verdict of issue 13: a good calibration passes and its upload stays, also where the firmware cannot
+    hold all of it (a crooked mount: no custom rotation while CUST_ROT_ENABLE is 0); then the verdict says
+    what remains, and the autopilot is still better than before."""
     run = runs[name]
     stderr = (run.workdir / "stderr.txt").read_text()
     assert "Traceback" not in stderr, stderr[-3000:]
-    if holdable(run):
-        assert run.exit_code == 0, stderr[-2000:]
-    else:
-        assert run.exit_code == 6, stderr[-2000:]  # the autopilot's own attitude cannot pass: restored
-        assert run.json("result.json")["restored"]
-        assert changed_parameters(backup(run), run.after) == {}
-    assert name != "example" or run.exit_code == 0  # example_truth.parm on an ideal rig is holdable
+    assert run.exit_code == 0, stderr[-2000:]
+    result, verdict = run.json("result.json"), run.json("verification.json")["verdict"]
+    assert verdict["outcome"] == "kept" and not result["restored"] and not verdict["mismatches"]
+    assert verdict["autopilot_after_rms_deg"] < verdict["autopilot_before_rms_deg"]
+    if not holdable(run):
+        assert any("misalignment" in sentence for sentence in verdict["remains"]), verdict["remains"]
 
 
 @pytest.mark.parametrize("name", NAMES)

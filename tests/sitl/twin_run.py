@@ -112,7 +112,9 @@ class Run:
         cmd += ["--field-intensity", str(FIELD_INTENSITY), "--out", str(self.bundle), "--json"]
         self.started = time.monotonic()
         out, err = (open(self.workdir / n, "w") for n in ("stdout.json", "stderr.txt"))
-        self.proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=os.environ.copy())
+        self.proc = subprocess.Popen(
+            cmd, stdout=out, stderr=err, text=True, env=os.environ.copy(), preexec_fn=interruptible
+        )
 
     def poll(self) -> bool:
         """True once mavcal has exited; interrupts it (SIGINT, as Ctrl-C) once it has uploaded, if asked."""
@@ -178,6 +180,12 @@ def load_run(workdir: Path) -> Run:
     run = Run(pair, d["instance"], workdir, interrupted=d["interrupted"])
     run.exit_code, run.wall_s = d["exit_code"], d["wall_s"]
     return run
+
+
+def interruptible() -> None:
+    """In the child: Ctrl-C (SIGINT) acts as at a terminal, even when the tests run from a background job,
+    whose children inherit SIGINT ignored (Python then never raises KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _uploaded(bundle: Path) -> bool:
