@@ -189,11 +189,8 @@ def interruptible() -> None:
 
 
 def _uploaded(bundle: Path) -> bool:
-    path = bundle / "calibration.json"
-    try:
-        return bool(json.loads(path.read_text()).get("upload"))
-    except (OSError, ValueError):
-        return False
+    """The upload is done and the after phase has begun (its tlog exists): a Ctrl-C now must restore."""
+    return (bundle / "verify_after.tlog").exists()
 
 
 def run_all(sitl: Path, runs: list[Run], at_once: int = 2, timeout: float = 1200.0) -> list[Run]:
