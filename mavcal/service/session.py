@@ -47,6 +47,8 @@ ATTITUDE_RATES = {"ATTITUDE": 50.0}
 #: host seconds without a heartbeat after which the FC counts as gone (both send one a second of FC time;
 #: PX4 SITL in lockstep on a loaded 2-core machine was seen silent for 3.6 s, the bench for 5.2 s)
 LINK_TIMEOUT_S = 8.0
+#: heartbeats are sent once a second: after this long without one, unanswered requests mean the FC is gone
+HEARTBEATS_MISSED_S = 2.5
 #: host seconds to wait for the autopilot's first heartbeat
 CONNECT_TIMEOUT_S = 45.0
 
@@ -258,7 +260,13 @@ class _Session:
 
         known = {**self.backup, **(self.result.params if self.changed else {})}
         names = autopilot(self.flavour).self_learned(known)
-        learned = vehicle.params.get_many(names) if names else {}
+        try:
+            learned = vehicle.params.get_many(names) if names else {}
+        except LinkError as exc:  # unanswered requests on a silent link: say the real cause
+            if vehicle.heartbeat_age > HEARTBEATS_MISSED_S:
+                silent = f"no heartbeat for {vehicle.heartbeat_age:.1f} s"
+                raise LinkError(f"the FC on {self.opts.fc} stopped answering ({silent}): {exc}") from exc
+            raise
         self.in_force[phase] = {**known, **learned}
         moved = {n: v for n, v in learned.items() if f32(v) != f32(known[n])}
         if moved:

@@ -19,7 +19,9 @@ def truth_text(*, firmware: str = "4.6.2", link: str = "", fc: str = "") -> str:
     compasses = "".join(f"[[compass]]\ndevice_id = {c}\n\n" for c in IDS["compasses"])
     return (
         f'{imus}{compasses}[fc]\nuid = "0x0123456789abcdef"\nfirmware = "{firmware}"\nboard_version = 140\n'
-        f"vendor_id = 4617\nproduct_id = 140\nboot_delay = 0.5\n{fc}\n[link]\n{link}\n"
+        f"vendor_id = 4617\nproduct_id = 140\nboot_delay = 0.5\n"
+        # identity at once: late IMU registration and Vehicle.wait_started are test_ardupilot_like_sitl's
+        f"sensors_start = 0.0\n{fc}\n[link]\n{link}\n"
     )
 
 
