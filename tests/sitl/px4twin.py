@@ -11,8 +11,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from tests.sitl.twin_run import interruptible
-
 #: PX4 sends from udp 18570 to 127.0.0.1:14550 (TWIN.md); one instance on the machine at a time
 FC = "udpin:0.0.0.0:14550"
 #: lockstep reaches 2-3x on a 2-core machine (TWIN.md); 2 keeps a run near 2.5 min
@@ -55,6 +53,4 @@ def px4_twin(
 def calibrate(twin: Px4Twin, out: Path, *extra: str) -> subprocess.Popen:
     """The real console command, as a user runs it."""
     cmd = [sys.executable, "-m", "mavcal", "calibrate", "--fc", twin.fc, "--rig", twin.rig, "--out", str(out)]
-    return subprocess.Popen(
-        [*cmd, "--quiet", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=interruptible
-    )
+    return subprocess.Popen([*cmd, "--quiet", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

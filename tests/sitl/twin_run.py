@@ -16,6 +16,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,17 +113,23 @@ class Run:
         cmd += ["--field-intensity", str(FIELD_INTENSITY), "--out", str(self.bundle), "--json"]
         self.started = time.monotonic()
         out, err = (open(self.workdir / n, "w") for n in ("stdout.json", "stderr.txt"))
-        self.proc = subprocess.Popen(
-            cmd, stdout=out, stderr=err, text=True, env=os.environ.copy(), preexec_fn=interruptible
-        )
+        self.proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=os.environ.copy())
+        if self.interrupt_after_upload:  # its own thread: the wave's loop blocks reading another run's parameters
+            threading.Thread(target=self._interrupt_after_upload, daemon=True).start()
+
+    def _interrupt_after_upload(self) -> None:
+        """SIGINT (as Ctrl-C) once mavcal has uploaded and begun its after phase."""
+        while self.proc.poll() is None:
+            if _uploaded(self.bundle):
+                self.proc.send_signal(signal.SIGINT)
+                self.interrupted = True
+                return
+            time.sleep(0.2)
 
     def poll(self) -> bool:
-        """True once mavcal has exited; interrupts it (SIGINT, as Ctrl-C) once it has uploaded, if asked."""
+        """True once mavcal has exited."""
         if self.exit_code is not None:
             return True
-        if self.interrupt_after_upload and not self.interrupted and _uploaded(self.bundle):
-            self.proc.send_signal(signal.SIGINT)
-            self.interrupted = True
         code = self.proc.poll()
         if code is None:
             return False
@@ -180,12 +187,6 @@ def load_run(workdir: Path) -> Run:
     run = Run(pair, d["instance"], workdir, interrupted=d["interrupted"])
     run.exit_code, run.wall_s = d["exit_code"], d["wall_s"]
     return run
-
-
-def interruptible() -> None:
-    """In the child: Ctrl-C (SIGINT) acts as at a terminal, even when the tests run from a background job,
-    whose children inherit SIGINT ignored (Python then never raises KeyboardInterrupt)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _uploaded(bundle: Path) -> bool:
