@@ -30,7 +30,7 @@ KNOWN = {
     ("ekf", "small-errors-imperfect-rig"): "0.40 deg RMS: the rig truth's 0.35 deg joint zeros are not self-calibrated",
 }
 #: a known wrong verdict: with the rig truth's joint zeros and backlash the mapping check read 0.36 deg RMS on
-#: pitch +30 where it predicted 0.05 (exit 8, restored) in one run of two; any other failure still fails
+#: pitch +30 where it predicted 0.05 (exit 8, restored) in two runs of three; any other failure still fails
 KNOWN_EXIT = {"small-errors-imperfect-rig": (8, "mapping check misled by the rig truth's joint errors")}
 CASES = {
     "example": ("example_truth.json", None),
