@@ -75,12 +75,16 @@ def lower_envelope(stamp: np.ndarray, host: np.ndarray, rate: float | None = Non
         raise InputError("clock alignment: fewer than two distinct time stamps")
     if rate is not None:
         return Envelope(offset=float(np.min(y - rate * x)), rate=rate)
-    centre, scale = x.mean(), np.ptp(x)
+    # both axes centred and scaled: host times are ~1.8e9 s of Unix time, on which HiGHS loses the optimum
+    centre, scale, floor = x.mean(), np.ptp(x), y.min()
     u = (x - centre) / scale
-    sol = linprog([-len(u), -u.sum()], A_ub=np.column_stack([np.ones_like(u), u]), b_ub=y, bounds=[(None, None)] * 2)
+    A = np.column_stack([np.ones_like(u), u])
+    sol = linprog([-len(u), -u.sum()], A_ub=A, b_ub=y - floor, bounds=[(None, None)] * 2)
+    if not sol.success:
+        raise FitQualityError(f"clock alignment: no line under the {len(x)} arrival times ({sol.message})")
     a, b = sol.x
     rate = b / scale
-    return Envelope(offset=a - rate * centre, rate=rate)
+    return Envelope(offset=floor + a - rate * centre, rate=rate)
 
 
 def align_rig(

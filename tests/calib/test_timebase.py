@@ -4,6 +4,7 @@ a clear error when the motion cannot line the clocks up."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -61,6 +62,16 @@ def test_envelope_is_the_line_under_every_point():
     env = lower_envelope(stamp, host)
     assert env.offset == pytest.approx(7.0, abs=1e-3) and env.rate == pytest.approx(-0.8, abs=1e-5)
     assert np.all(host >= env.host(stamp) - 1e-9)
+
+
+def test_envelope_holds_on_a_backed_up_stream_in_unix_time():
+    """A fleet run lost a board to these arrivals (a bench FC's acc0, its stream up to 5 s behind, host times of
+    1.8e9 s): the linear programme found no optimum on them. The line is under every point and touches it."""
+    data = np.load(Path(__file__).parent / "data" / "backed_up_stream_arrivals.npz")
+    stamp, host = data["stamp"], data["host"]
+    env = lower_envelope(stamp, host)
+    gap = host - env.host(stamp)
+    assert gap.min() > -1e-6 and np.sum(gap < 1e-6) >= 2
 
 
 @pytest.mark.parametrize("stall", [None, (20.0, 20.57), (8.0, 9.2)])
