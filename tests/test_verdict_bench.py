@@ -92,16 +92,16 @@ def test_good_and_holdable_board_is_kept_within_the_prediction(tmp_path):
     assert verdict["outcome"] == "kept" and verdict["passed"] and not verdict["mismatches"]
     assert verification["level"]["autopilot_after"]["tilt_deg"] <= 0.05  # the level trim holds level
     assert calibration["outcome"]["exit_code"] == 0 and "projection" in calibration
-    # the issue's bound: the autopilot within the predicted residual + 0.3 deg on every maneuver. Known
-    # shortfall since the upload reboots (issue 11): the bench's estimator, fresh from boot, was 0.35-0.40 deg
-    # above the prediction on roll +30 in two runs of two (the keep/restore decision, on the FC's data, held)
+    # the issue's bound: the autopilot within the predicted residual + 0.3 deg on every maneuver. It holds
+    # because the verify phase starts once the estimator has converged after the upload's reboot (ArduPilot's
+    # estimator_boot_s): started 8-11 FC s after boot, roll +30 #1 read 0.35-0.40 deg above the prediction
     excess = {
         row["name"]: row["autopilot_after"]["rms_deg"] - row["ekf_predicted"]["rms_deg"]
         for row in verification["maneuvers"]
     }
-    worst = max(excess, key=excess.get)
-    if excess[worst] > 0.3:
-        pytest.xfail(f"autopilot {excess[worst]:.2f} deg RMS above the prediction on {worst} (bound 0.3)")
+    assert max(excess.values()) <= 0.3, excess
+    waits = verification["convergence"]
+    assert all(w["converged"] and w["boot_s"] >= 40.0 for w in waits.values()), waits
 
 
 def test_good_but_not_fully_holdable_board_passes_saying_what_remains(tmp_path):

@@ -3,8 +3,11 @@ has converged before its own attitude is judged.
 
 Both were seen on ArduCopter SITL (shared/sitl/README.md): parameters read in the first second or two
 after the first heartbeat are not final (INS_ACC_ID / INS_GYR_ID read 0 until the IMU registers), and
-EKF3 takes tens of seconds to converge after a boot and after new calibration values. Time is the FC's
-own (ATTITUDE time_boot_ms): a sped-up or loaded simulation waits the same FC seconds.
+EKF3 takes tens of seconds to converge after a boot and after new calibration values. A steady attitude at
+rest is not enough: a filter fresh from boot can stand still steadily and still err in motion (moved 3 s
+after boot, EKF3 stayed 1 deg off for minutes; moved after 40 s it was within 0.03/0.06/0.5 deg), so the
+wait can also ask for the FC to have been up a while. Time is the FC's own (ATTITUDE time_boot_ms): a
+sped-up or loaded simulation waits the same FC seconds.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ class Convergence:
     ekf_flags: int | None  #: the last EKF_STATUS_REPORT flags (None: the firmware sent none)
     ekf_ratios: tuple[float, ...] | None  #: its last velocity, position, height and compass test ratios
     limit_s: float
+    boot_s: float = float("nan")  #: the FC's time since boot (ATTITUDE time_boot_ms) when the wait ended
+    min_boot_s: float = 0.0  #: the time since boot it had to reach
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,11 +76,13 @@ def wait_converged(
     hold_s: float = 5.0,
     limit_s: float = 60.0,
     tolerance_deg: tuple[float, float, float] = (0.05, 0.05, 0.25),
+    min_boot_s: float = 0.0,
     on_progress: Callable[[float, tuple[float, float, float]], None] | None = None,
 ) -> Convergence:
     """Wait, the plate still, until the estimator has converged: EKF_STATUS_REPORT (if the firmware sends
-    it) says attitude is good and every test ratio is small, and ATTITUDE has stayed within
-    ``tolerance_deg`` (roll, pitch, yaw) over the last ``hold_s`` FC seconds; at most ``limit_s``."""
+    it) says attitude is good and every test ratio is small, ATTITUDE has stayed within ``tolerance_deg``
+    (roll, pitch, yaw) over the last ``hold_s`` FC seconds, and the FC has been up ``min_boot_s`` (the
+    autopilot's ``estimator_boot_s``); at most ``limit_s`` from the start of the wait."""
     link, target = vehicle.link, vehicle.target
     for msg_id, hz in ((mavlink().MAVLINK_MSG_ID_ATTITUDE, 10), (mavlink().MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2)):
         interval = link.mav.command_long_encode(*target, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, *[0] * 5)
@@ -124,9 +131,9 @@ def wait_converged(
                 on_progress(waited, spans)
             full = waited >= hold_s
             steady = full and all(s <= tol for s, tol in zip(spans, tolerance_deg, strict=True))
-            if steady and _ekf_ok(flags, ratios) or waited >= limit_s:
-                converged = bool(steady and _ekf_ok(flags, ratios))
-                return Convergence(converged, waited, hold_s, spans, flags, ratios, limit_s)
+            converged = steady and _ekf_ok(flags, ratios) and t >= min_boot_s
+            if converged or waited >= limit_s:
+                return Convergence(converged, waited, hold_s, spans, flags, ratios, limit_s, t, min_boot_s)
 
 
 def _ekf_ok(flags: int | None, ratios: tuple[float, ...] | None) -> bool:

@@ -411,6 +411,7 @@ class ArduPilot:
     param_files = ("ardupilot.param", "ardupilot.parm")  # Mission Planner's and MAVProxy's
     boot_learners = ("INS_GYR_CAL",)
     started_params = ("INS_ACC_ID", "INS_GYR_ID")  # written when the IMU registers (read 0 before, on SITL)
+    estimator_boot_s = 40.0  # EKF3: moved 3 s after boot 1 deg off for minutes, after 40 s fine (ardupilot_observed)
     level_trim_names = ("AHRS_TRIM_X", "AHRS_TRIM_Y")  # rad, at the AHRS level: no stream carries them
     rules = RULES
 

@@ -33,6 +33,7 @@ class Autopilot(Protocol):
     param_files: tuple[str, ...]  #: the session's parameter files in the firmware's own formats, main one first
     boot_learners: tuple[str, ...]  #: parameters that make the firmware re-learn gyro offsets by itself
     started_params: tuple[str, ...]  #: set by the firmware once its sensors registered (0 while it starts)
+    estimator_boot_s: float  #: FC seconds after boot before its estimator has converged (the plate kept still)
     level_trim_names: tuple[str, ...]  #: roll and pitch trim on the attitude (rad); () if the board rotation levels
     rules: list[Rule]  #: documented ranges and sanity limits
 

@@ -299,6 +299,7 @@ class PX4:
     #: that PX4 SITL refuses over MAVLink; what it learns meanwhile is read per phase (self_learned)
     boot_learners = ()
     started_params = ()  # not measured on PX4: nothing to wait for
+    estimator_boot_s = 0.0  # not measured on PX4 (never rebooted by a session): steadiness alone decides
     level_trim_names = ()  # SENS_BOARD_X/Y_OFF level the board inside the sensor chain (hold_board)
     rules = RULES
 

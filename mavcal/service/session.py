@@ -367,12 +367,14 @@ class _Session:
         """Bring the autopilot to a converged estimator (plate still) before its ATTITUDE is judged in
         ``before``; bounded, and reported in the progress and the bundle (convergence.json)."""
         from mavcal.mavlink_bridge.settle import wait_converged
+        from mavcal.params.autopilot import autopilot
 
         def progress(waited: float, spans: tuple[float, float, float]) -> None:
             self.emit("settle", before=before, waited_s=round(waited, 1), spans_deg=[round(v, 3) for v in spans])
 
         self.emit("settle", before=before, waited_s=0.0)
-        self.convergence[before] = wait_converged(vehicle, on_progress=progress).to_dict()
+        boot = autopilot(self.flavour).estimator_boot_s
+        self.convergence[before] = wait_converged(vehicle, min_boot_s=boot, on_progress=progress).to_dict()
         write_json(self.bundle / "convergence.json", self.convergence)
 
     def _restore(self, vehicle) -> None:
