@@ -131,3 +131,22 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
     assert "mapping does not match this firmware" in result["error"]
     assert calibration["outcome"]["exit_code"] == 8
+
+
+def test_an_autopilot_worse_than_before_is_restored(tmp_path):
+    # the firmware's estimator adds IMU 1's accel offset where its streams subtract it: what the FC sends
+    # matches the prediction, only the autopilot's own attitude shows the upload made things worse
+    truth = corner_truth(tmp_path / "truth.toml", holdable=True, chain_fault="estimator_accel_offset_sign")
+    code, out, now = _calibrate(tmp_path, truth)
+    result, verification, calibration = _bundle(out)
+    assert code == 6, result["error"]
+    assert result["restored"] and "restored from the backup" in result["error"]
+    backup = files.read(next((out / "params").glob("backup-*.params"))).values
+    kept = {n: v for n, v in backup.items() if n in now and not n.startswith(("INS_GYROFFS_", "INS_GYR2OFFS_"))}
+    assert _same(kept, now)
+    verdict = verification["verdict"]
+    assert verdict["outcome"] == "worse than before" and not verdict["mismatches"] and verdict["calibration_ok"]
+    assert result["verification"]["verdict"]["outcome"] == "worse than before" and not result["ok"]
+    assert verdict["autopilot_after_rms_deg"] > verdict["autopilot_before_rms_deg"] + verdict["tolerance_deg"]
+    assert "worse than before by more than 0.3 deg" in result["error"]
+    assert calibration["outcome"]["exit_code"] == 6

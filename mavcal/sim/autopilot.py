@@ -202,6 +202,9 @@ class Autopilot:
             "mag_scaled": [m.tolist() for m in mag_scaled],
         }
         a0, g0, m0 = batch["acc"][0], batch["gyr"][0], batch["mag"][0]
+        wrong = self.fw.estimator_accel_error(0)
+        if wrong is not None:  # a chain fault in the estimator's path only: the streams stay right
+            a0 = (acc[0] + wrong).tolist()
         for j, t in enumerate(ts.tolist()):
             if t < self.t_boot:
                 continue

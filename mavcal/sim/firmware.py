@@ -84,7 +84,8 @@ class Firmware:
         raise NotImplementedError
 
     # --- the correction chain ---------------------------------------------------------------------
-    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+    def correct_accel(self, i: int, x: np.ndarray, *, estimator: bool = False) -> np.ndarray:
+        """``estimator``: as the attitude estimator takes it (differs from the streams only by a chain fault)."""
         raise NotImplementedError
 
     def correct_gyro(self, i: int, x: np.ndarray, *, calibrating: bool = False) -> np.ndarray:
@@ -98,9 +99,20 @@ class Firmware:
         """T with the reported attitude R_EB @ T.T (IDENTITY: the flavour levels the board in its sensor chain)."""
         return IDENTITY
 
-    def offset_sign(self, i: int) -> float:
-        """-1 for the accel offset of IMU 1 when the truth injects fc.chain_fault="accel_offset_sign"."""
-        return -1.0 if i == 0 and self.truth.fc.chain_fault == "accel_offset_sign" else 1.0
+    def offset_sign(self, i: int, estimator: bool = False) -> float:
+        """-1 for the accel offset of IMU 1 when the truth injects fc.chain_fault="accel_offset_sign" (and in the
+        estimator's path only, "estimator_accel_offset_sign")."""
+        fault = self.truth.fc.chain_fault
+        flipped = fault == "accel_offset_sign" or estimator and fault == "estimator_accel_offset_sign"
+        return -1.0 if i == 0 and flipped else 1.0
+
+    def estimator_accel_error(self, i: int) -> np.ndarray | None:
+        """What the estimator's accel of IMU i differs from its streams' by (body frame, m/s²; None: nothing).
+        The chain is affine, so the difference of a wrong offset sign is the same for every sample."""
+        if i != 0 or self.truth.fc.chain_fault != "estimator_accel_offset_sign":
+            return None
+        zero = np.zeros((1, 3))
+        return (self.correct_accel(i, zero, estimator=True) - self.correct_accel(i, zero))[0]
 
     def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
         """The mag that SCALED_IMU/SCALED_IMU2 carry."""
@@ -275,9 +287,9 @@ class ArduPilot(Firmware):
         return [name]
 
     # the correction chain
-    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+    def correct_accel(self, i: int, x: np.ndarray, *, estimator: bool = False) -> np.ndarray:
         n = self.imu_names(i)
-        offs = np.asarray(self.params.vec(n["accoffs"])) * self.offset_sign(i)
+        offs = np.asarray(self.params.vec(n["accoffs"])) * self.offset_sign(i, estimator)
         scal = np.asarray(self.params.vec(n["accscal"]))
         return ((x - offs) * scal) @ self.board.T
 
@@ -399,11 +411,11 @@ class Px4(Firmware):
     def _board(self) -> np.ndarray:
         return self._level() @ self._rot(self.params["SENS_BOARD_ROT"])
 
-    def correct_accel(self, i: int, x: np.ndarray) -> np.ndarray:
+    def correct_accel(self, i: int, x: np.ndarray, *, estimator: bool = False) -> np.ndarray:
         slot = self._slot("ACC", self.truth.imu[i].accel_id)
         if slot is None:
             return x @ self._board().T
-        off = np.asarray(self.params.vec(slot, "OFF")) * self.offset_sign(i)
+        off = np.asarray(self.params.vec(slot, "OFF")) * self.offset_sign(i, estimator)
         scale = np.asarray(self.params.vec(slot, "SCALE"))
         return ((x - off) * scale) @ self._board().T
 

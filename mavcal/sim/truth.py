@@ -61,7 +61,9 @@ highres_mag_bug = false       # ArduPilot only: HIGHRES_IMU mag in microgauss, a
 reboot = ""                   # the answer to MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "" = the flavour's (ArduPilot
                               # accepts; PX4 denies, as PX4 SITL does), "accept" (a PX4 board) or "deny"
 chain_fault = ""              # a mapping error injected on purpose: "accel_offset_sign" = the firmware adds
-                              # IMU 1's accel offset instead of subtracting it (tests the verdict's mismatch check)
+                              # IMU 1's accel offset instead of subtracting it (tests the verdict's mismatch check);
+                              # "estimator_accel_offset_sign" = only its attitude estimator adds it, every stream
+                              # is right (tests the verdict's worse-than-before rule)
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -235,8 +237,9 @@ class Link:
         self.clock_drift_ppm = _real(self.clock_drift_ppm, "link.clock_drift_ppm")
 
 
-#: fc.chain_fault values: none, or the firmware adding IMU 1's accel offset instead of subtracting it
-CHAIN_FAULTS = ("", "accel_offset_sign")
+#: fc.chain_fault values: none, the firmware adding IMU 1's accel offset instead of subtracting it, or only
+#: its attitude estimator doing so (the streams right, the autopilot's attitude wrong)
+CHAIN_FAULTS = ("", "accel_offset_sign", "estimator_accel_offset_sign")
 #: fc.reboot values: the flavour's own answer, or accepted / denied whatever the flavour
 REBOOT_ANSWERS = ("", "accept", "deny")
 

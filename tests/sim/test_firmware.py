@@ -32,6 +32,20 @@ def test_ardupilot_accel_matches_the_observed_example(ap):
     assert y[0, 2] == pytest.approx((-9.8 - 0.001) * 1.001, abs=1e-6)
 
 
+def test_an_estimator_only_offset_sign_fault_leaves_the_streams_right():
+    truth = Truth.ideal()
+    truth.fc.chain_fault = "estimator_accel_offset_sign"
+    fw = ArduPilot(truth, None)
+    fw.handle_set("INS_ACCOFFS_X", f32(0.5), REAL32)
+    fw.handle_set("INS_ACCSCAL_X", f32(1.05), REAL32)
+    x = np.array([[8.4928, 0.0, -9.8]])
+    assert fw.correct_accel(0, x)[0, 0] == pytest.approx(8.3924, abs=1e-4)  # what the streams carry
+    # the estimator adds the offset: (8.4928 + 0.5) * 1.05, i.e. 2 * 0.5 * 1.05 more than the streams
+    assert fw.correct_accel(0, x, estimator=True)[0, 0] == pytest.approx(9.4424, abs=1e-4)
+    assert fw.estimator_accel_error(0) == pytest.approx([1.05, 0.002 * 1.001, 0.002 * 1.001], abs=1e-6)
+    assert fw.estimator_accel_error(1) is None and ArduPilot(Truth.ideal(), None).estimator_accel_error(0) is None
+
+
 def test_ardupilot_compass_adds_the_offset_then_scales_then_the_matrix(ap):
     for name, value in [
         ("COMPASS_OFS_X", 50.0),
