@@ -112,3 +112,18 @@ def test_estimator_follows_new_compass_values_slowly_and_a_reboot_starts_it_afre
             assert attitude_deg(conn)[-1] == pytest.approx([0.0, 0.0, 0.0], abs=0.5)
         finally:
             vehicle.close()
+
+
+def test_the_settle_wait_holds_out_until_the_fc_has_been_up_min_boot_s(tmp_path):
+    # steady at rest comes seconds after boot; a filter that young still errs in motion (ArduPilot's
+    # estimator_boot_s), so the wait can ask for the FC's own time since boot as well
+    with run_bench(truth=write_truth(tmp_path, Truth.ideal()), speedup=SPEEDUP) as bench:
+        vehicle = mavcal_connect(bench.fc)
+        try:
+            vehicle.wait_started(("INS_ACC_ID", "INS_GYR_ID"), timeout=30.0)
+            steady = wait_converged(vehicle)
+            assert steady.converged and steady.boot_s < 20.0
+            held = wait_converged(vehicle, min_boot_s=steady.boot_s + 10.0)
+            assert held.converged and held.min_boot_s <= held.boot_s < held.min_boot_s + 0.5
+        finally:
+            vehicle.close()
