@@ -106,8 +106,10 @@ def _export(args: argparse.Namespace) -> int:
     if (args.source is None) == (args.fc is None):
         raise InputError("params export: give either a SOURCE file or --fc, not both")
     if args.fc:
+        from mavcal.params.upload import read_all
+
         with _connect(args, args.fc) as vehicle:
-            values, types = vehicle.params.fetch_all(), dict(vehicle.params.types)
+            values, types = read_all(vehicle), dict(vehicle.params.types)
             ids = {"sysid": vehicle.identity.sysid, "compid": vehicle.identity.compid}
     else:
         source = files.read(args.source)

@@ -128,6 +128,17 @@ def custom_rotation_names(n: int) -> list[str]:
     return [f"CUST_ROT{n}_{a}" for a in ("ROLL", "PITCH", "YAW")]
 
 
+#: AP_Param leaves the rest of a group out of the parameter list while the group's enable (AP_PARAM_FLAG_ENABLE)
+#: is 0, and answers reads and sets by name all the same. Seen on ArduCopter SITL: 1354 parameters listed with
+#: CUST_ROT_ENABLE=0, 1360 the moment it is 1 (no reboot), CUST_ROT1_ROLL read and set by name while unlisted.
+UNLISTED = {"CUST_ROT_ENABLE": (*custom_rotation_names(1), *custom_rotation_names(2))}
+
+
+def _has_custom(current: Params, n: int) -> bool:
+    """The vehicle has CUST_ROTn: listed, or behind a listed CUST_ROT_ENABLE (read by name: UNLISTED)."""
+    return custom_rotation_names(n)[0] in current or "CUST_ROT_ENABLE" in current
+
+
 def compass_for_priority(params: Params, priority: int) -> int:
     """Storage index of the compass that the MAVLink fields of a priority slot (0-based) carry.
 
@@ -330,7 +341,7 @@ def _custom(draft: Draft, n: int, target: np.ndarray) -> None:
 def hold_board(draft: Draft, target: np.ndarray) -> None:
     """The nearest enum entry, or CUST_ROT1 (AHRS_ORIENTATION=101) when allowed and the vehicle has it."""
     code, distance = nearest_enum(ARDUPILOT_ENUM, target)
-    if distance > ENUM_TOLERANCE and draft.allow_custom_rotation and "CUST_ROT1_ROLL" in draft.current:
+    if distance > ENUM_TOLERANCE and draft.allow_custom_rotation and _has_custom(draft.current, 1):
         _custom(draft, 1, target)
         draft.values["AHRS_ORIENTATION"] = 101.0
     else:
@@ -340,7 +351,7 @@ def hold_board(draft: Draft, target: np.ndarray) -> None:
 def _hold_external_compass(draft: Draft, i: int, target: np.ndarray) -> None:
     """CUST_ROT2 for the first external compass that needs it; any other keeps its nearest enum."""
     code, distance = nearest_enum(ARDUPILOT_ENUM, target)
-    free = "CUST_ROT2_ROLL" not in draft.values and "CUST_ROT2_ROLL" in draft.current
+    free = "CUST_ROT2_ROLL" not in draft.values and _has_custom(draft.current, 2)
     if distance > ENUM_TOLERANCE and draft.allow_custom_rotation and free:
         _custom(draft, 2, target)
         code = 102
@@ -412,6 +423,7 @@ class ArduPilot:
     boot_learners = ("INS_GYR_CAL",)
     started_params = ("INS_ACC_ID", "INS_GYR_ID")  # written when the IMU registers (read 0 before, on SITL)
     estimator_boot_s = 40.0  # EKF3: moved 3 s after boot 1 deg off for minutes, after 40 s fine (ardupilot_observed)
+    unlisted = UNLISTED
     level_trim_names = ("AHRS_TRIM_X", "AHRS_TRIM_Y")  # rad, at the AHRS level: no stream carries them
     rules = RULES
 

@@ -34,6 +34,9 @@ class Autopilot(Protocol):
     boot_learners: tuple[str, ...]  #: parameters that make the firmware re-learn gyro offsets by itself
     started_params: tuple[str, ...]  #: set by the firmware once its sensors registered (0 while it starts)
     estimator_boot_s: float  #: FC seconds after boot before its estimator has converged (the plate kept still)
+    #: enable -> the parameters the firmware leaves out of its list while that enable is 0, yet reads and sets
+    #: by name (ArduPilot's CUST_ROTn_*): a backup, a restore and a projection read them by name
+    unlisted: dict[str, tuple[str, ...]]
     level_trim_names: tuple[str, ...]  #: roll and pitch trim on the attitude (rad); () if the board rotation levels
     rules: list[Rule]  #: documented ranges and sanity limits
 

@@ -300,6 +300,7 @@ class PX4:
     boot_learners = ()
     started_params = ()  # not measured on PX4: nothing to wait for
     estimator_boot_s = 0.0  # not measured on PX4 (never rebooted by a session): steadiness alone decides
+    unlisted: dict[str, tuple[str, ...]] = {}  # PX4 lists every parameter it has
     level_trim_names = ()  # SENS_BOARD_X/Y_OFF level the board inside the sensor chain (hold_board)
     rules = RULES
 

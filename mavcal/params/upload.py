@@ -63,6 +63,16 @@ class UploadReport:
         return "\n".join(lines)
 
 
+def read_all(vehicle: Vehicle) -> dict[str, float]:
+    """Every parameter the vehicle has: its list, and those it answers by name but leaves out of the list
+    (``Autopilot.unlisted``: ArduPilot's CUST_ROTn_* while CUST_ROT_ENABLE=0), so that a backup holds them, a
+    restore puts them back and a projection may use them. One that never answers by name is left out."""
+    ap = autopilot(vehicle.identity.autopilot)
+    values = vehicle.params.fetch_all()
+    hidden = [n for enable, names in ap.unlisted.items() if enable in values for n in names if n not in values]
+    return values | (vehicle.params.get_many(hidden, missing_ok=True) if hidden else {})
+
+
 def write_backup(folder: Path, values: Mapping[str, float], types: Mapping[str, int], sysid: int, compid: int) -> Path:
     """Every parameter as a QGroundControl .params file, fsynced with its directory before returning."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -132,7 +142,7 @@ def upload(
     heartbeat = getattr(vehicle, "heartbeat", None)
     if heartbeat is not None and heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
         raise ParamError("the vehicle is armed: disarm it before changing its calibration (nothing was sent)")
-    current = dict(current) if current is not None else vehicle.params.fetch_all()
+    current = dict(current) if current is not None else read_all(vehicle)
     types = dict(vehicle.params.types)
     validate(flavour, values, current, prearm=not neutral)
     changes = {n: float(v) for n, v in values.items() if _differs(current, types, n, v)}
@@ -168,7 +178,7 @@ def upload(
 
 def neutralise(vehicle: Vehicle, session_dir: str | Path, **options) -> UploadReport:
     """Make the vehicle stream raw sensor data (mavcal.params.neutral), backed up and verified like an upload."""
-    current = vehicle.params.fetch_all()
+    current = read_all(vehicle)
     plan = neutral_plan(vehicle.identity.autopilot, current)
     return upload(vehicle, plan.values, session_dir, neutral=True, current=current, **options)
 
@@ -195,10 +205,15 @@ def _restore_after_failure(
 
 
 def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> list[str]:
-    """Set each value, retrying through a link that is down for up to ``timeout`` s; reboot if needed."""
+    """Set each value, retrying through a link that is down for up to ``timeout`` s; reboot if needed.
+
+    Enables (``Autopilot.unlisted``) go back last: ArduPilot turns CUST_ROT_ENABLE on again by itself when
+    AHRS_ORIENTATION=101 meets a custom rotation it has not built yet, so the rotation codes go back first."""
     ap = autopilot(vehicle.identity.autopilot)
     deadline = time.monotonic() + timeout
-    pending = dict(values)
+    pending = {n: v for n, v in values.items() if n not in ap.unlisted} | {
+        n: v for n, v in values.items() if n in ap.unlisted
+    }
     while pending:
         name, value = next(iter(pending.items()))
         try:
@@ -227,7 +242,7 @@ def restore(vehicle: Vehicle, backup: str | Path | Mapping[str, float], *, timeo
     differs now, counters excepted. Returns the names written; names the vehicle lacks are skipped.
     """
     saved = backup if isinstance(backup, Mapping) else files.read(backup).values
-    current = vehicle.params.fetch_all()
+    current = read_all(vehicle)
     types = dict(vehicle.params.types)
     wanted = {
         n: v

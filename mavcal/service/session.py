@@ -197,10 +197,11 @@ class _Session:
         self.sources = autopilot(self.flavour).imu_sources
         self.rates = {**{m: IMU_RATE_HZ for m in self.sources}, **ATTITUDE_RATES}
         self.emit("backup")
-        self.backup = vehicle.params.fetch_all()
+        from mavcal.params.upload import read_all, write_backup
+
+        self.backup = read_all(vehicle)
         self.types = dict(vehicle.params.types)
         self.result.backup = self.backup
-        from mavcal.params.upload import write_backup
 
         self.backup_path = write_backup(self.bundle / "params", self.backup, self.types, ident.sysid, ident.compid)
         missing = [s for s in ("acc", "gyro") if 0 not in ap.instances(self.backup, s)]
@@ -353,6 +354,7 @@ class _Session:
         if settle_reboot:  # the estimator starts afresh on the new values instead of unlearning the old ones
             self.emit("upload", step="rebooting so that the estimator starts from the new calibration")
             vehicle.reboot()
+        if settle_reboot or report.rebooted:
             vehicle.wait_started(autopilot(self.flavour).started_params)
         self.result.calibration.upload = {
             "changed": {n: list(v) for n, v in report.changed.items()},

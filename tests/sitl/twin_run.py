@@ -157,11 +157,13 @@ class Run:
 
 
 def read_parameters(fc: str) -> dict[str, float]:
-    """Every parameter the vehicle holds now, read as a ground station would (through mavcal's bridge)."""
+    """Every parameter the vehicle holds now, through mavcal's bridge: the list, and by name those ArduPilot
+    leaves out of it (CUST_ROTn_* while CUST_ROT_ENABLE=0), as the backup holds them."""
     from mavcal.mavlink_bridge import connect
+    from mavcal.params.upload import read_all
 
     with connect(fc, timeout=30.0) as vehicle:
-        return vehicle.params.fetch_all()
+        return read_all(vehicle)
 
 
 def changed_parameters(backup: dict[str, float], after: dict[str, float]) -> dict[str, tuple[float, float]]:
