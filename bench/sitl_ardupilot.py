@@ -7,7 +7,7 @@ speed-up 2), and prints per pair: exit code, wall time, the convergence waits be
 maneuver), mavcal's EKF with the full fit (RMS/max), and the fit against the SIM_ truth in sigma (largest
 |fit - truth| / sigma over acc0, gyro0, mag0's 12 entries each, through the FC's rotation on the plate).
 
-Usage: python bench/sitl_ardupilot.py [--pairs N] [--out DIR]
+Usage: python bench/sitl_ardupilot.py [--pairs N | --pair NAME ...] [--instance I] [--out DIR]
        python bench/sitl_ardupilot.py --table DIR     (the table of runs already made into DIR, e.g. by --out or by
                                              tests/sitl/test_ardupilot.py's tmp dir)
 """
@@ -72,6 +72,8 @@ def row(run: Run) -> list[str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=3, help="how many truth pairs (1-3)")
+    parser.add_argument("--pair", action="append", help="only this truth pair (by name; may repeat)")
+    parser.add_argument("--instance", type=int, default=1, help="the first SITL instance (-I); one per run")
     parser.add_argument("--out", type=Path, help="keep the sessions here (default: a tmp dir)")
     parser.add_argument("--table", type=Path, help="only print the table of the runs in this folder")
     args = parser.parse_args()
@@ -83,7 +85,12 @@ def main() -> int:
         return 2
     with tempfile.TemporaryDirectory(prefix="mavcal-sitl-") as tmp:
         base = args.out or Path(tmp)
-        todo = [Run(p, i + 1, base / f"run{i + 1}") for i, p in enumerate(pairs(SITL)[: args.pairs])]
+        chosen = [p for p in pairs(SITL) if p.name in args.pair] if args.pair else pairs(SITL)[: args.pairs]
+        if not chosen:
+            names = ", ".join(p.name for p in pairs(SITL))
+            print(f"no truth pair named {', '.join(args.pair)} ({names})", file=sys.stderr)
+            return 2
+        todo = [Run(p, args.instance + i, base / f"run{i + 1}") for i, p in enumerate(chosen)]
         table(run_all(SITL, todo))
     return 0
 

@@ -94,7 +94,7 @@ class Autopilot:
         self.rx.robust_parsing = True
         self.k = 0  # index of the next firmware sample
         self.unix0 = time.time()
-        self.param_queue: deque[str] = deque()
+        self.param_queue: deque[tuple[str, int, int]] = deque()  #: (name, index, count) still to send
         self._boot(0.0)
 
     # --- time and boot ----------------------------------------------------------------------------
@@ -158,7 +158,7 @@ class Autopilot:
         if changed:  # saved and announced, like a parameter set (the module sees its own change too)
             self.online_gyro_cal.parameters_changed(t)
             for name in changed:
-                self._send(t, self._param_value(name, self.fw.params.index[name]))
+                self._send(t, self._param_value(name))
 
     # --- the loop ---------------------------------------------------------------------------------
     def step(self, now: float) -> None:
@@ -362,14 +362,19 @@ class Autopilot:
             [0] * 18,
         )
 
-    def _param_value(self, name: str, index: int):
+    def _param_value(self, name: str, index: int | None = None, count: int | None = None):
+        """PARAM_VALUE; ``index`` None: the name's place in the list now (65535 for one left out of it)."""
         value, ptype = self.fw.wire_value(name)
-        return mavlink.MAVLink_param_value_message(name.encode(), value, ptype, len(self.fw.params.defs), index)
+        listed = self.fw.listed() if index is None or count is None else None
+        if index is None:
+            index = listed.index(name) if name in listed else 65535
+        count = len(listed) if count is None else count
+        return mavlink.MAVLink_param_value_message(name.encode(), value, ptype, count, index)
 
     def _send_params(self, t: float) -> None:
         for _ in range(min(PARAMS_PER_TICK, len(self.param_queue))):
-            name = self.param_queue.popleft()
-            self._send(t, self._param_value(name, self.fw.params.index[name]))
+            name, index, count = self.param_queue.popleft()
+            self._send(t, self._param_value(name, index, count))
 
     # --- incoming ---------------------------------------------------------------------------------
     def _receive(self, t: float, data: bytes) -> None:
@@ -392,16 +397,18 @@ class Autopilot:
 
     def _on_param_request_list(self, t: float, msg) -> None:
         self.param_queue.clear()  # a new request restarts the list
-        self.param_queue.extend(d.name for d in self.fw.params.defs)
+        listed = self.fw.listed()
+        self.param_queue.extend((name, i, len(listed)) for i, name in enumerate(listed))
 
     def _on_param_request_read(self, t: float, msg) -> None:
         if msg.param_index >= 0:
-            if msg.param_index < len(self.fw.params.defs):
-                self._send(t, self._param_value(self.fw.params.defs[msg.param_index].name, msg.param_index))
+            listed = self.fw.listed()
+            if msg.param_index < len(listed):
+                self._send(t, self._param_value(listed[msg.param_index], msg.param_index, len(listed)))
             return
         name = _param_name(msg.param_id)
-        if name in self.fw.params:
-            self._send(t, self._param_value(name, self.fw.params.index[name]))
+        if name in self.fw.params:  # listed or not (ArduPilot answers a hidden CUST_ROT1_ROLL by name)
+            self._send(t, self._param_value(name))
 
     def _on_param_set(self, t: float, msg) -> None:
         name = _param_name(msg.param_id)
@@ -410,8 +417,7 @@ class Autopilot:
         if echo and self.online_gyro_cal is not None:
             self.online_gyro_cal.parameters_changed(t)
         for n in echo or ():
-            index = 65535 if self.fw.flavour == "ardupilot" else self.fw.params.index[n]
-            self._send(t, self._param_value(n, index))
+            self._send(t, self._param_value(n, 65535 if self.fw.flavour == "ardupilot" else None))
 
     def _on_request_data_stream(self, t: float, msg) -> None:
         names = {

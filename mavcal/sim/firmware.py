@@ -14,6 +14,11 @@ PX4 (sensor_calibration):
     mag    y = R @ (S @ (x - CAL_MAGn_OFF))                S symmetric from SCALE/ODIAG (gauss)
     a slot n is used only if CAL_*n_ID equals the sensor's device id, else identity (and board rotation).
     MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN is DENIED, as PX4 SITL answers it; CAL_* apply at once.
+
+ArduPilot's custom rotations, as ArduCopter SITL showed (notes/issue-11.md, difference 8): CUST_ROT1_*/CUST_ROT2_*
+are left out of the parameter list (and its count) while CUST_ROT_ENABLE is 0, at once when it changes, yet
+read and set by name; a custom rotation takes the angles in force when it is first built (at boot when enabled,
+else at the first use of AHRS_ORIENTATION 101/102, which turns CUST_ROT_ENABLE on), so later angles need a reboot.
 """
 
 from __future__ import annotations
@@ -73,6 +78,10 @@ class Firmware:
 
     def on_boot(self) -> None:
         """Read the parameters the real firmware reads only at boot."""
+
+    def listed(self) -> list[str]:
+        """The parameters PARAM_REQUEST_LIST sends, in order (their positions are the indices)."""
+        return [d.name for d in self.params.defs]
 
     # --- the parameter protocol -------------------------------------------------------------------
     def wire_value(self, name: str) -> tuple[float, int]:
@@ -232,18 +241,36 @@ class ArduPilot(Firmware):
             ]
         return d
 
+    CUSTOM = tuple(f"CUST_ROT{k}_{a}" for k in (1, 2) for a in ("ROLL", "PITCH", "YAW"))
+
     def on_boot(self) -> None:
-        p = self.params
-        self._custom = {
-            k: euler_matrix(float(p[f"CUST_ROT{k}_ROLL"]), float(p[f"CUST_ROT{k}_PITCH"]), float(p[f"CUST_ROT{k}_YAW"]))
-            for k in (1, 2)
-        }
+        """AP_CustomRotations::init: every custom rotation is built now if enabled, else at its first use."""
+        self._custom: dict[int, np.ndarray] = {}
+        if self.params["CUST_ROT_ENABLE"]:
+            for k in (1, 2):
+                self._build_custom(k)
+
+    def _build_custom(self, k: int) -> np.ndarray:
+        roll, pitch, yaw = (float(self.params[f"CUST_ROT{k}_{a}"]) for a in ("ROLL", "PITCH", "YAW"))
+        self._custom[k] = euler_matrix(roll, pitch, yaw)
+        return self._custom[k]
+
+    def listed(self) -> list[str]:
+        """AP_Param hides the rest of a group whose enable is 0 from the list (not from reads by name)."""
+        names = super().listed()
+        return names if self.params["CUST_ROT_ENABLE"] else [n for n in names if n not in self.CUSTOM]
 
     def rotation(self, value: float) -> np.ndarray:
-        """A rotation enum value as a matrix (101/102: the custom rotations as read at boot)."""
+        """A rotation enum value as a matrix (101/102: the custom rotation as it was built; building one turns
+        CUST_ROT_ENABLE on, as AP_CustomRotations::get_rotation does)."""
         v = int(value)
         if v in (101, 102):
-            return self._custom[v - 100]
+            found = self._custom.get(v - 100)
+            if found is None:
+                found = self._build_custom(v - 100)
+                if not self.params["CUST_ROT_ENABLE"]:
+                    self.params.set("CUST_ROT_ENABLE", 1)
+            return found
         r = rotation_matrix(v)
         return np.eye(3) if r is None else r  # AP flags a bad rotation and leaves the vector alone
 

@@ -6,12 +6,15 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 import tomllib
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from mavcal.cli import main
+from mavcal.conventions.frames import G0
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.errors import ParamError, UserAbort
 from mavcal.mavlink_bridge import ParamClient, connect
@@ -19,7 +22,8 @@ from mavcal.params import files
 from mavcal.params.autopilot import autopilot
 from mavcal.params.neutral import raw_from_reported, stream_chain
 from mavcal.params.projection import project
-from mavcal.params.upload import neutralise, upload
+from mavcal.params.upload import neutralise, read_all, restore, upload
+from mavcal.sim.truth import Imu, Truth
 from tests.params.bench import RATES, SPEEDUP, TRUTH, settled_means, tolerance, write_truth
 from tests.simbench import run_bench
 
@@ -267,3 +271,76 @@ def test_projected_fit_uploads_and_the_vehicle_outputs_what_the_projection_predi
             assert angle <= losses[(sensor, i)].worst_deg + np.degrees(tolerance(sensor, source) / 9.8)
         if sensor == "gyro":  # offsets are held exactly: at rest the gyro reads zero
             assert np.abs(y).max() < tolerance(sensor, source)
+
+
+#: the FC sits crooked on the plate: y_raw = MOUNT @ f_B (R_SB of roll 2, pitch -1.5, yaw 1 deg, 3-2-1)
+MOUNT = Rotation.from_euler("ZYX", [1.0, -1.5, 2.0], degrees=True).inv().as_matrix()
+CUSTOM = [f"CUST_ROT{k}_{a}" for k in (1, 2) for a in ("ROLL", "PITCH", "YAW")]
+
+
+def _level_accel(rec, n: int = 8, skip: int = 4, timeout: float = 15.0) -> np.ndarray:
+    """The mean of n HIGHRES_IMU accel samples after ``skip`` more arrived from now on (counted in FC samples)."""
+    start = len(rec.series("acc", 0, "HIGHRES_IMU"))
+    deadline = time.monotonic() + timeout
+    while len(series := rec.series("acc", 0, "HIGHRES_IMU")) < start + skip + n:
+        assert time.monotonic() < deadline, "HIGHRES_IMU stopped"
+        time.sleep(0.02)
+    return series.xyz[start + skip : start + skip + n].mean(axis=0)
+
+
+@pytest.fixture(scope="module")
+def crooked(tmp_path_factory):
+    """An ArduPilot whose one IMU sits 2.7 deg crooked on the level plate, and the fit that undoes it."""
+    truth = Truth.ideal()
+    truth.imu = [Imu(accel_M=MOUNT.tolist(), gyro_M=MOUNT.tolist())]
+    truth.fc.boot_delay, truth.fc.reboot_time, truth.fc.compass_start, truth.fc.sensors_start = 0.5, 2.0, 0.0, 0.0
+    folder = tmp_path_factory.mktemp("crooked")
+    (folder / "truth.toml").write_text(truth.dumps())
+    fit = {(s, 0): Affine3(MOUNT.T, np.zeros(3)) for s in ("acc", "gyro")}
+    with run_bench(truth=folder / "truth.toml", speedup=SPEEDUP, flavour="ardupilot") as b:
+        yield b, fit
+
+
+def test_a_crooked_board_is_held_by_a_custom_rotation_and_restored_unlisted_again(crooked, tmp_path):
+    """ArduPilot lists CUST_ROT1_* only while CUST_ROT_ENABLE=1, so a backup of the list alone offers no custom
+    rotation and a crooked FC stays crooked; read by name, they are backed up, used, and put back."""
+    b, fit = crooked
+    level = np.array([0.0, 0.0, -G0])
+    with connect(b.fc, timeout=10) as vehicle, vehicle.record({"HIGHRES_IMU": 50}) as rec:
+        current = read_all(vehicle)
+        assert not set(CUSTOM) & set(vehicle.params.fetch_all()) and set(CUSTOM) <= set(current)
+        crooked_reading = _level_accel(rec)
+        assert np.degrees(np.arccos(-crooked_reading[2] / np.linalg.norm(crooked_reading))) > 2.0
+        projection = project("ardupilot", fit, current)
+        assert projection.values["AHRS_ORIENTATION"] == 101 and projection.values["CUST_ROT_ENABLE"] == 1
+        assert max(loss.worst_deg for loss in projection.losses) < 1e-3
+        values = projection.values | {"INS_GYR_CAL": 0.0}  # as the session: keep the gyro offsets over the reboot
+        report = upload(vehicle, values, tmp_path, current=current)
+        assert report.rebooted
+        assert set(CUSTOM) <= set(vehicle.params.fetch_all())  # listed now
+        assert _level_accel(rec) == pytest.approx(level, abs=2e-3)  # held: level reads level (0.01 deg)
+        # what a failed verify_after does: the backup goes back, and the custom rotations are unlisted again
+        restore(vehicle, files.read(report.backup).values)
+        assert not set(CUSTOM) & set(vehicle.params.fetch_all())
+        assert vehicle.params.get_many(["AHRS_ORIENTATION", "CUST_ROT_ENABLE", *CUSTOM]) == {
+            n: current[n] for n in ["AHRS_ORIENTATION", "CUST_ROT_ENABLE", *CUSTOM]
+        }
+        assert _level_accel(rec) == pytest.approx(crooked_reading, abs=1e-5)
+
+
+def test_an_upload_interrupted_after_enabling_the_custom_rotation_leaves_the_vehicle_as_it_was(crooked, tmp_path):
+    b, fit = crooked
+    with connect(b.fc, timeout=10) as vehicle:
+        current = read_all(vehicle)
+        projection = project("ardupilot", fit, current)
+        names = list(projection.values)
+        assert names.index("CUST_ROT_ENABLE") < names.index("AHRS_ORIENTATION")
+
+        def interrupt(name: str, value: float) -> None:
+            if name == "AHRS_ORIENTATION":  # CUST_ROT_ENABLE=1 and the angles are on the vehicle now
+                raise KeyboardInterrupt
+
+        with pytest.raises(UserAbort, match="interrupted by the user; restored"):
+            upload(vehicle, projection.values, tmp_path, on_progress=interrupt, current=current)
+        assert not set(CUSTOM) & set(vehicle.params.fetch_all())
+        assert read_all(vehicle) == current

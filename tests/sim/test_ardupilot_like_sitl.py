@@ -1,6 +1,7 @@
 """The bench's ArduPilot does what ArduCopter SITL did behind the rig twin (shared/sitl/README.md, issue 11):
 its IMU ids read 0 until the sensors register, it reads the compass at 10 Hz and repeats it in the faster
-streams, and its estimator takes tens of seconds to follow new calibration values unless it is rebooted.
+streams, its estimator takes tens of seconds to follow new calibration values unless it is rebooted, and it
+lists CUST_ROTn_* only while CUST_ROT_ENABLE is 1 (but reads and sets them by name all the same).
 Each test also runs mavcal's answer to it (the bridge's waits, calib.compass_timing) against the bench."""
 
 from __future__ import annotations
@@ -17,8 +18,21 @@ from mavcal.calib.compass_timing import fresh_compass
 from mavcal.mavlink_bridge import connect as mavcal_connect
 from mavcal.mavlink_bridge.settle import wait_converged
 from mavcal.samples import Series
+from mavcal.sim.rotations import euler_matrix
 from mavcal.sim.truth import Compass, Truth
-from sim.fc_client import RigDriver, collect, connect, mavlink, param_read, set_rate, write_truth
+from sim.fc_client import (
+    RigDriver,
+    collect,
+    command,
+    connect,
+    drain,
+    mavlink,
+    param_read,
+    param_set,
+    set_rate,
+    wait_for,
+    write_truth,
+)
 
 SPEEDUP = 5
 HARD_IRON = [0.12, -0.08, 0.06]  # gauss: about 20 deg of heading error at level
@@ -127,3 +141,66 @@ def test_the_settle_wait_holds_out_until_the_fc_has_been_up_min_boot_s(tmp_path)
             assert held.converged and held.min_boot_s <= held.boot_s < held.min_boot_s + 0.5
         finally:
             vehicle.close()
+
+
+CUSTOM = [f"CUST_ROT{k}_{a}" for k in (1, 2) for a in ("ROLL", "PITCH", "YAW")]
+INT8 = mavlink.MAV_PARAM_TYPE_INT8
+
+
+def listed(conn) -> dict[str, float]:
+    """What PARAM_REQUEST_LIST sends: every index once, up to the count it gives."""
+    drain(conn)
+    conn.mav.param_request_list_send(1, 1)
+    first = wait_for(conn, "PARAM_VALUE", lambda m: m.param_index != 65535)
+    seen = {first.param_index: (first.param_id, first.param_value)}
+    while len(seen) < first.param_count:
+        msg = wait_for(conn, "PARAM_VALUE", lambda m: m.param_index != 65535)
+        assert msg is not None, f"the list stopped at {len(seen)} of {first.param_count}"
+        assert msg.param_count == first.param_count
+        seen[msg.param_index] = (msg.param_id, msg.param_value)
+    assert sorted(seen) == list(range(first.param_count))
+    return dict(seen.values())
+
+
+def level_accel(conn) -> np.ndarray:
+    """HIGHRES_IMU's accel (m/s²) 0.3 FC s after now: the 20 Hz low-pass has taken any change made before."""
+    drain(conn)
+    t0 = wait_for(conn, "HIGHRES_IMU").time_usec
+    msg = wait_for(conn, "HIGHRES_IMU", lambda m: m.time_usec > t0 + 300_000)
+    return np.array([msg.xacc, msg.yacc, msg.zacc])
+
+
+def test_custom_rotations_are_listed_only_while_enabled_and_take_the_angles_when_built(tmp_path):
+    """As ArduCopter SITL (notes/issue-11.md): 1354 parameters listed with CUST_ROT_ENABLE=0, 1360 at once with 1;
+    CUST_ROT1_ROLL read and set by name while unlisted; AHRS_ORIENTATION=101 builds the rotation from the angles
+    then in force and turns CUST_ROT_ENABLE on; an angle set after that acts only after a reboot."""
+    with run_bench(truth=write_truth(tmp_path, Truth.ideal()), speedup=SPEEDUP) as bench:
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        level = level_accel(conn)
+        before = listed(conn)
+        assert before["CUST_ROT_ENABLE"] == 0 and not set(CUSTOM) & set(before)
+        assert param_read(conn, "CUST_ROT1_ROLL").param_value == 0.0  # unlisted, answered by name
+        assert param_set(conn, "CUST_ROT1_ROLL", 10.0)[0].param_value == 10.0
+        assert "CUST_ROT1_ROLL" not in listed(conn)
+        assert level_accel(conn) == pytest.approx(level, abs=1e-6)  # AHRS_ORIENTATION is still 0
+
+        param_set(conn, "AHRS_ORIENTATION", 101, INT8)
+        assert level_accel(conn) == pytest.approx(euler_matrix(10.0, 0.0, 0.0) @ level, abs=1e-4)
+        assert param_read(conn, "CUST_ROT_ENABLE").param_value == 1  # turned on by the firmware itself
+        enabled = listed(conn)
+        assert len(enabled) == len(before) + 6 and enabled["CUST_ROT1_ROLL"] == 10.0
+
+        param_set(conn, "CUST_ROT1_ROLL", 20.0)  # the rotation is built: the new angle waits for a reboot
+        assert level_accel(conn) == pytest.approx(euler_matrix(10.0, 0.0, 0.0) @ level, abs=1e-4)
+        assert command(conn, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        assert wait_for(conn, "HEARTBEAT", timeout=15) is not None
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        assert level_accel(conn) == pytest.approx(euler_matrix(20.0, 0.0, 0.0) @ level, abs=1e-4)
+
+        param_set(conn, "AHRS_ORIENTATION", 0, INT8)
+        param_set(conn, "CUST_ROT_ENABLE", 0, INT8)  # unlisted again at once; the angles stay
+        assert listed(conn).keys() == before.keys()
+        assert param_read(conn, "CUST_ROT1_ROLL").param_value == 20.0
+        assert level_accel(conn) == pytest.approx(level, abs=1e-6)
+        conn.close()
