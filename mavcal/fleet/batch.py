@@ -10,6 +10,7 @@ manifest again resumes where it stopped and never redoes a finished vehicle.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import socket
@@ -260,6 +261,9 @@ class BatchRunner:
         self.store.set_entry(self.batch, vehicle.name, RUNNING, rig=rig.name)
         connection = vehicle.connection or rig.fc
         detected: int | None = None
+        connect = self._connect or _real_connect()
+        if vehicle.signing_key_file is not None:
+            connect = functools.partial(connect, signing_key=vehicle.signing_key_file)
         try:
             self.operator(rig, vehicle)
             if batch.mount == "detect":
@@ -272,12 +276,12 @@ class BatchRunner:
                     expected=vehicle.uid,
                     timeout=batch.detect_timeout,
                     stop=self.stop,
-                    connect=self._connect or _real_connect(),
+                    connect=connect,
                 )
             interrupted = self._interrupted.get(vehicle.name)
             if interrupted is not None and detected is not None:
                 self._emit(rig, vehicle, {"phase": "restoring the interrupted session's backup"})
-                restore_interrupted(interrupted, connection, detected, self._connect or _real_connect())
+                restore_interrupted(interrupted, connection, detected, connect)
         except UserAbort:
             self.store.set_entry(self.batch, vehicle.name, PENDING)
             raise

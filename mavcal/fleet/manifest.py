@@ -65,6 +65,7 @@ class VehicleSpec:
     autopilot: str = "auto"
     rig: str | None = None
     connection: str | None = None
+    signing_key_file: Path | None = None
 
     def session_options(self) -> dict[str, Any]:
         """This vehicle's session options by their names in mavcal.service.options (None: the default)."""
@@ -114,7 +115,7 @@ def parse_manifest(data: dict[str, Any], path: Path) -> Manifest:
     top.only("batch", "rigs", "vehicles")
     batch = _parse_batch(top.table("batch"), path)
     rigs = [_parse_rig(item, path.parent) for item in top.array("rigs")]
-    vehicles = [_parse_vehicle(item) for item in top.array("vehicles", required=False)]
+    vehicles = [_parse_vehicle(item, path.parent) for item in top.array("vehicles", required=False)]
     _unique([r.name for r in rigs], f"{path}: rigs")
     _unique([v.name for v in vehicles], f"{path}: vehicles")
     _unique([v.uid for v in vehicles if v.uid is not None], f"{path}: vehicles uid")
@@ -145,7 +146,7 @@ def _parse_batch(table: tomlfile.Table, path: Path) -> BatchOptions:
         out=base / table.get("out", str, "sessions"),
         mount=table.get("mount", str, "detect", choices=MOUNT_MODES),
         detect_timeout=timeout,
-        **{f.name: value for f, value in _given(table, "batch").items()},
+        **{f.name: value for f, value in _given(table, "batch", base).items()},
     )
 
 
@@ -158,20 +159,21 @@ def _parse_rig(table: tomlfile.Table, base: Path) -> RigSpec:
     return RigSpec(name=table.get("name", str), fc=table.get("fc", str), port=port, config=folder)
 
 
-def _parse_vehicle(table: tomlfile.Table) -> VehicleSpec:
+def _parse_vehicle(table: tomlfile.Table, base: Path) -> VehicleSpec:
     table.only(*VEHICLE_OWN, *(options.manifest_key(f) for f in options.options("vehicle")))
-    given = {options.manifest_key(f): v for f, v in _given(table, "vehicle").items()}
+    given = {options.manifest_key(f): v for f, v in _given(table, "vehicle", base).items()}
     return VehicleSpec(name=table.get("name", str), rig=table.get("rig", str, None), **given)
 
 
-def _given(table: tomlfile.Table, surface: str) -> dict[Any, Any]:
-    """The session options of ``surface`` that ``table`` gives, typed and checked (mavcal.service.options)."""
+def _given(table: tomlfile.Table, surface: str, base: Path) -> dict[Any, Any]:
+    """The session options of ``surface`` that ``table`` gives, typed and checked (mavcal.service.options);
+    a file relative to ``base`` (the manifest's folder)."""
     found = {}
     for f in options.options(surface):
         key, kind = options.manifest_key(f), options.kind(f)
         if key not in table:
             continue
-        value = table.get(key, kind)
+        value = base / table.get(key, str) if kind is Path else table.get(key, kind)
         if kind is dict:
             numbers = table.table(key)
             value = {name: numbers.get(name, float) for name in value}

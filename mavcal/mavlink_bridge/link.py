@@ -61,6 +61,14 @@ class Link:
         self._thread.start()
 
     # -- sending -------------------------------------------------------------------------
+
+    def unanswered_hint(self) -> str:
+        """Why a request may have gone unanswered: the vehicle signs its messages and ours carry no signature
+        (a firmware with a signing key ignores unsigned packets, except on its USB port)."""
+        signing = self.conn.mav.signing
+        if signing.secret_key is None and signing.sig_count > 0:
+            return " (the vehicle signs its messages and ours are unsigned: give --signing-key or --signing-key-file)"
+        return ""
     def send(self, msg) -> None:
         with self._send_lock:
             try:

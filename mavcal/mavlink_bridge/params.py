@@ -217,7 +217,9 @@ class ParamClient(ParamInterface):
                 if len(by_index) >= count:
                     return {by_index[i]: self._values[by_index[i]] for i in sorted(by_index)}
         if count is None:
-            raise LinkError(f"{link.endpoint.text}: no PARAM_VALUE after {list_requests} PARAM_REQUEST_LIST")
+            raise LinkError(
+                f"{link.endpoint.text}: no PARAM_VALUE after {list_requests} PARAM_REQUEST_LIST{link.unanswered_hint()}"
+            )
         missing = [i for i in range(count) if i not in by_index]
         raise LinkError(
             f"{link.endpoint.text}: parameter list incomplete, {len(missing)} of {count} missing "
@@ -252,7 +254,7 @@ class ParamClient(ParamInterface):
         missing = sorted(wanted - found.keys())
         raise LinkError(
             f"{link.endpoint.text}: parameter(s) {', '.join(missing)} never answered after "
-            f"{self.attempts} PARAM_REQUEST_READ attempts (not on this vehicle?)"
+            f"{self.attempts} PARAM_REQUEST_READ attempts (not on this vehicle?){link.unanswered_hint()}"
         )
 
     def remember(self, other: ParamClient) -> None:
@@ -295,6 +297,6 @@ class ParamClient(ParamInterface):
         if echoed is None:
             raise LinkError(
                 f"{link.endpoint.text}: parameter {name} was never echoed after {self.attempts} PARAM_SET "
-                f"attempts of {self.timeout:g} s"
+                f"attempts of {self.timeout:g} s{link.unanswered_hint()}"
             )
         raise ParamError(f"parameter {name}: asked for {value!r}, the vehicle kept {echoed!r}")

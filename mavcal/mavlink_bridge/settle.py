@@ -49,19 +49,26 @@ class Convergence:
         return asdict(self)
 
 
-def wait_started(params, names: tuple[str, ...], timeout: float = 60.0, poll: float = 0.5) -> float:
+def wait_started(
+    params, names: tuple[str, ...], timeout: float = 60.0, poll: float = 0.5, hint: Callable[[], str] = str
+) -> float:
     """Wait until every parameter in ``names`` (set by the firmware once its sensors registered) is non-zero.
 
-    Returns the host seconds waited; LinkError naming what stayed 0 after ``timeout``.
+    Returns the host seconds waited; LinkError naming what stayed 0 after ``timeout``, or, when none ever
+    answered, saying so with ``hint()`` (why requests may go unanswered).
     """
     start = time.monotonic()
     if not names:
         return 0.0
+    answered = False
     while True:
         values = params.get_many(list(names), missing_ok=True)
+        answered = answered or bool(values)
         zero = [n for n in names if not values.get(n)]
         if not zero:
             return time.monotonic() - start
+        if time.monotonic() - start > timeout and not answered:
+            raise LinkError(f"the autopilot did not answer reading {', '.join(names)} for {timeout:g} s{hint()}")
         if time.monotonic() - start > timeout:
             raise LinkError(
                 f"the autopilot has not finished starting after {timeout:g} s: {', '.join(zero)} still 0 "

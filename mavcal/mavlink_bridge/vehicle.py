@@ -221,7 +221,7 @@ class Vehicle:
         from mavcal.mavlink_bridge.settle import wait_started
 
         reader = ParamClient(self.link, self.target, lambda: "c_cast", attempts=3, timeout=0.5)
-        return wait_started(reader, names, timeout)
+        return wait_started(reader, names, timeout, hint=self.link.unanswered_hint)
 
     def _from_vehicle(self, msg) -> bool:
         return (msg.get_srcSystem(), msg.get_srcComponent()) == self.target
@@ -256,7 +256,10 @@ class Vehicle:
                         return int(got[0].result)
                     next_send = deadline  # in progress: stop resending, wait for the final answer
                 confirmation = min(confirmation + 1, 255)
-        raise LinkError(f"{link.endpoint.text}: no COMMAND_ACK for {_command_name(command)} within {timeout:g} s")
+        raise LinkError(
+            f"{link.endpoint.text}: no COMMAND_ACK for {_command_name(command)} within {timeout:g} s"
+            f"{link.unanswered_hint()}"
+        )
 
     def reboot(self, timeout: float = 30.0) -> None:
         """Reboot the autopilot, wait for it to come back, and re-request the recorded streams.

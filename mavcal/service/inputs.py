@@ -48,6 +48,7 @@ def check_options(opts) -> Plan:
     plan = plans.resolve(opts.plan)
     check_writable(opts.out if opts.out is not None else SESSIONS_DIR)
     options.check(opts)  # ranges, choices and Earth's gravity and field: the options' one definition
+    options.signing_key(opts)  # a key file that cannot be read, or an empty key
     return plan
 
 

@@ -103,6 +103,14 @@ class CalibrateOptions:
     fc_sysid: int | None = _option(
         help="MAVLink system id of the vehicle when several answer", ge=1, lt=256, surfaces=("cli",)
     )
+    signing_key: str | None = _option(
+        help="MAVLink 2 signing: 64 hex digits or a passphrase (MAVProxy's); never written to the session",
+        surfaces=("cli",), exclusive="signing",
+    )  # fmt: skip
+    signing_key_file: Path | None = _option(
+        help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)",
+        surfaces=("cli", "vehicle"), exclusive="signing",
+    )  # fmt: skip
     expected_uid: int | None = _option(
         help="refuse any FC but this one (AUTOPILOT_VERSION.uid)", ge=0, lt=2**64,
         surfaces=("cli", "api", "vehicle"), manifest_key="uid",
@@ -129,6 +137,13 @@ def check(opts: CalibrateOptions) -> None:
     """InputError naming the first option outside its choices, its range or what Earth's surface has."""
     for f in dataclasses.fields(opts):
         f.metadata["spec"].check(f.name.replace("_", " "), getattr(opts, f.name))
+
+
+def signing_key(opts: CalibrateOptions) -> bytes | None:
+    """The 32-byte key the link signs with: the key text, the key file, else $MAVCAL_SIGNING_KEY, else None."""
+    from mavcal.mavlink_bridge.vehicle import key_from_text, load_signing_key
+
+    return key_from_text(opts.signing_key) if opts.signing_key is not None else load_signing_key(opts.signing_key_file)
 
 
 def spec(name: str) -> Spec:

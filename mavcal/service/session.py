@@ -35,7 +35,7 @@ from mavcal.params.values import f32
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import raw_recording
 from mavcal.service.inputs import Inputs, check_inputs
-from mavcal.service.options import DEFAULT_THRESHOLDS, CalibrateOptions
+from mavcal.service.options import DEFAULT_THRESHOLDS, CalibrateOptions, signing_key
 from mavcal.service.phase import Phase, load_phase
 from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecord
 
@@ -153,7 +153,9 @@ class _Session:
         with Rig(rig_config) as rig:
             # a board may only start booting when the link opens (SITL does): its first heartbeat came 6 s
             # after the connection on a loaded 2-core machine, and over 15 s with four starting at once
-            vehicle = connect(self.opts.fc, sysid=self.opts.fc_sysid, timeout=CONNECT_TIMEOUT_S)
+            vehicle = connect(
+                self.opts.fc, sysid=self.opts.fc_sysid, timeout=CONNECT_TIMEOUT_S, signing_key=signing_key(self.opts)
+            )
             try:
                 self._identify(vehicle, rig_config, plan)
                 try:
@@ -222,7 +224,7 @@ class _Session:
                 "rig_config": rig_config.to_toml(),
                 "plan": plan.name,
                 "plan_segments": plans.to_dict(plan),
-                "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(self.opts).items()},
+                "options": _recorded_options(self.opts),
             },
         )
 
@@ -423,6 +425,14 @@ class _Session:
         failure = verdict.error()
         if failure is not None:
             raise failure
+
+
+def _recorded_options(opts: CalibrateOptions) -> dict:
+    """The options as manifest.json keeps them: paths as text, a signing key only as given or not."""
+    recorded = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(opts).items()}
+    if opts.signing_key is not None:
+        recorded["signing_key"] = "(given)"
+    return recorded
 
 
 def _has_imu(rec) -> bool:

@@ -56,6 +56,7 @@ RAW_SENSORS_STREAM = ("RAW_IMU", "SCALED_IMU2")  # STREAM_RAW_SENSORS (SCALED_IM
 EXTRA1_STREAM = ("ATTITUDE",)
 PARAMS_PER_TICK = 40
 AHRS_HZ = 100.0  #: the attitude estimator's rate
+SIGNING_EPOCH = 1420070400  #: MAVLink 2 signing timestamps count from 2015-01-01 UTC
 #: EKF_STATUS_REPORT flags: before the estimator has a compass reading, and once it has (as ArduCopter
 #: SITL at rest: attitude, horizontal/vertical velocity, absolute height, constant position mode)
 EKF_UNINITIALIZED, EKF_ALIGNED = 0x400, 0xA7
@@ -92,10 +93,17 @@ class Autopilot:
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
+        if truth.fc.signing_key:
+            self._sign(bytes.fromhex(truth.fc.signing_key))
         self.k = 0  # index of the next firmware sample
         self.unix0 = time.time()
         self.param_queue: deque[tuple[str, int, int]] = deque()  #: (name, index, count) still to send
         self._boot(0.0)
+
+    def _sign(self, key: bytes) -> None:
+        """Sign what the FC sends and drop what is not signed with ``key`` (pymavlink's parser refuses it)."""
+        self.mav.signing.secret_key = self.rx.signing.secret_key = key
+        self.mav.signing.sign_outgoing = True
 
     # --- time and boot ----------------------------------------------------------------------------
     def fc_time(self, t: float) -> float:
@@ -257,6 +265,8 @@ class Autopilot:
     def _send(self, t: float, msg) -> None:
         if msg is None:
             return
+        if self.mav.signing.sign_outgoing:  # a signing timestamp follows the clock (a receiver refuses old ones)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, _signing_now())
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.link.send(t, buf)
@@ -524,3 +534,8 @@ def _param_name(param_id) -> str:
     if isinstance(param_id, bytes):
         param_id = param_id.decode("ascii", "replace")
     return param_id.split("\0", 1)[0]
+
+
+def _signing_now() -> int:
+    """The wall clock as a MAVLink 2 signing timestamp: 10 us units since 2015 (receivers compare it to theirs)."""
+    return int((time.time() - SIGNING_EPOCH) * 1e5)

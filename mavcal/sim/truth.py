@@ -64,6 +64,8 @@ chain_fault = ""              # a mapping error injected on purpose: "accel_offs
                               # IMU 1's accel offset instead of subtracting it (tests the verdict's mismatch check);
                               # "estimator_accel_offset_sign" = only its attitude estimator adds it, every stream
                               # is right (tests the verdict's worse-than-before rule)
+signing_key = ""              # MAVLink 2 signing: 64 hex digits; the FC then signs what it sends and drops every
+                              # packet not signed with it, as a firmware with a signing key set does
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -259,9 +261,15 @@ class Fc:
     highres_mag_bug: bool = False
     reboot: str = ""
     chain_fault: str = ""
+    signing_key: str = ""
 
     def __post_init__(self) -> None:
         self.highres_mag_bug = bool(self.highres_mag_bug)
+        try:
+            if self.signing_key and len(bytes.fromhex(str(self.signing_key))) != 32:
+                raise ValueError
+        except ValueError:
+            raise InputError(f"truth: fc.signing_key must be 64 hex digits, got {brief(self.signing_key)}") from None
         if self.reboot not in REBOOT_ANSWERS:
             raise InputError(f"truth: fc.reboot must be one of {REBOOT_ANSWERS}, got {brief(self.reboot)}")
         if self.chain_fault not in CHAIN_FAULTS:
