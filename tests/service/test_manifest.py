@@ -41,6 +41,7 @@ rig = "rig-a"
 [[vehicles]]
 name = "quad-02"
 connection = "udpin:127.0.0.1:14560"
+signing_key_file = "keys/quad-02.key"
 """
 
 
@@ -64,6 +65,9 @@ def test_a_full_manifest_reads_with_paths_relative_to_it(tmp_path):
     assert m.vehicles[0].uid == 0x1234 and m.vehicles[0].rig == "rig-a"
     assert m.vehicles[1].uid is None and m.vehicles[1].autopilot == "auto"
     assert m.vehicles[1].connection == "udpin:127.0.0.1:14560"
+    assert m.vehicles[1].signing_key_file == tmp_path / "keys" / "quad-02.key"
+    assert m.vehicles[1].session_options()["signing_key_file"] == tmp_path / "keys" / "quad-02.key"
+    assert m.vehicles[0].signing_key_file is None
     assert m.rig("rig-b").fc == "udpin:127.0.0.1:14551"
 
 
