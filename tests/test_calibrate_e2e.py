@@ -17,6 +17,7 @@ import pytest
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
+from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES  # what the firmware rewrites itself
 from tests.simbench import run_bench
 
 FLAVOURS = ("ardupilot", "px4")
@@ -74,9 +75,8 @@ def test_the_vehicle_keeps_the_projection_and_nothing_else_changed(demo):
     uploaded = json.loads((out / "calibration.json").read_text())["projection"]["values"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     expected = {**backup, **uploaded}
-    assert {n: files.format_value(v) for n, v in held.items() if n in expected} == {
-        n: files.format_value(v) for n, v in expected.items() if n in held
-    }
+    kept = [n for n in held if n in expected and n not in NOT_RESTORED and not n.startswith(NOT_RESTORED_PREFIXES)]
+    assert {n: files.format_value(held[n]) for n in kept} == {n: files.format_value(expected[n]) for n in kept}
 
 
 def _truth_of(truth: dict, sensor: str, instance: int) -> Affine3:

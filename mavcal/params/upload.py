@@ -32,7 +32,10 @@ NOT_RESTORED = {
     "ARSPD_OFFSET", "CMD_INDEX", "CMD_TOTAL", "FENCE_TOTAL", "FORMAT_VERSION", "GND_ABS_PRESS", "GND_TEMP",
     "LOG_LASTFILE", "MIS_TOTAL", "SYSID_SW_MREV", "SYS_NUM_RESETS", "WP_TOTAL", "_HASH_CHECK",
 }  # fmt: skip
-NOT_RESTORED_PREFIXES = ("STAT_",)
+#: ... and what the firmware measures at every boot and refuses to be written (ArduPilot's ground pressure and
+#: temperature, AP_PARAM_FLAG_INTERNAL_USE_ONLY: SITL echoed its own 101324.99 to a restore's 94503.82 and the
+#: whole restore failed, after an upload that had rebooted)
+NOT_RESTORED_PREFIXES = ("STAT_", "BARO1_GND_", "BARO2_GND_", "BARO3_GND_")
 
 Progress = Callable[[str, float], None]
 

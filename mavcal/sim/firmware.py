@@ -40,6 +40,8 @@ CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET, CAP_MAVLINK2 = 16, 
 CAP_COMPASS_CALIBRATION, CAP_PARAM_ENCODE_C_CAST = 4096, 131072
 
 _XYZ = "XYZ"
+#: what ArduCopter SITL's barometer measured at its home (584 m), Pa
+GROUND_PRESSURE_PA = 94503.82
 IDENTITY = np.eye(3)  #: no attitude trim (compared by identity: the hot path of every ATTITUDE message)
 
 
@@ -194,6 +196,7 @@ class ArduPilot(Firmware):
             *_vec_defs("AHRS_TRIM_", 0.0),
             ParamDef("ARMING_ACCTHRESH", REAL32, 0.75),
             ParamDef("CUST_ROT_ENABLE", INT8, 0),
+            ParamDef("BARO1_GND_PRESS", REAL32, GROUND_PRESSURE_PA),
         ]
         for k in (1, 2):
             d += [ParamDef(f"CUST_ROT{k}_{a}", REAL32, 0.0) for a in ("ROLL", "PITCH", "YAW")]
@@ -242,9 +245,15 @@ class ArduPilot(Firmware):
         return d
 
     CUSTOM = tuple(f"CUST_ROT{k}_{a}" for k in (1, 2) for a in ("ROLL", "PITCH", "YAW"))
+    #: AP_PARAM_FLAG_INTERNAL_USE_ONLY: the firmware writes them, a PARAM_SET is refused
+    INTERNAL_USE_ONLY = frozenset({"BARO1_GND_PRESS"})
+    _boots = -1  #: boots so far (the first is 0)
 
     def on_boot(self) -> None:
-        """AP_CustomRotations::init: every custom rotation is built now if enabled, else at its first use."""
+        """AP_CustomRotations::init: every custom rotation is built now if enabled, else at its first use. The
+        barometer measures the ground pressure afresh (never quite the same twice: here 0.5 Pa more each boot)."""
+        self._boots += 1
+        self.params.set("BARO1_GND_PRESS", GROUND_PRESSURE_PA + 0.5 * self._boots)
         self._custom: dict[int, np.ndarray] = {}
         if self.params["CUST_ROT_ENABLE"]:
             for k in (1, 2):
@@ -299,6 +308,8 @@ class ArduPilot(Firmware):
     def handle_set(self, name: str, raw4: bytes, ptype: int) -> list[str] | None:
         if name not in self.params:
             return None  # unknown names are silently ignored
+        if name in self.INTERNAL_USE_ONLY:
+            return [name]  # "Param write denied": the value in force is echoed
         value = struct.unpack("<f", raw4)[0]
         if not math.isfinite(value):
             return None

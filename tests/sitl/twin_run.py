@@ -168,17 +168,19 @@ def read_parameters(fc: str) -> dict[str, float]:
 
 def changed_parameters(backup: dict[str, float], after: dict[str, float]) -> dict[str, tuple[float, float]]:
     """Parameters that differ from the backup, float32-exact, except those the firmware itself rewrites
-    (counters, and the barometer's ground pressure it measures at every boot)."""
+    (counters, and the barometer's ground pressure it measures at every boot: NOT_RESTORED*)."""
     from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
 
     def f32(v: float) -> float:
         return float(np.float32(v))
 
-    own = NOT_RESTORED_PREFIXES + ("BARO1_GND_", "BARO2_GND_", "BARO3_GND_")
+    def own(n: str) -> bool:
+        return n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES)
+
     return {
         n: (v, after.get(n, float("nan")))
         for n, v in backup.items()
-        if n not in NOT_RESTORED and not n.startswith(own) and f32(after.get(n, float("nan"))) != f32(v)
+        if not own(n) and f32(after.get(n, float("nan"))) != f32(v)
     }
 
 
