@@ -28,7 +28,8 @@ def row(session: Path) -> list[str]:
     verdict, rows = v.get("verdict", {}), v.get("maneuvers", [])
 
     def above(source: str) -> str:
-        ex = {r["name"]: r[source]["rms_deg"] - r["ekf_predicted"]["rms_deg"] for r in rows if r.get(source)}
+        paired = [r for r in rows if source in r and "ekf_predicted" in r]  # a split excursion has no pair
+        ex = {r["name"]: r[source]["rms_deg"] - r["ekf_predicted"]["rms_deg"] for r in paired}
         worst = max(ex, key=ex.get, default=None)
         return "-" if worst is None else f"{ex[worst]:+.3f} ({worst})"
 

@@ -95,11 +95,13 @@ def test_good_and_holdable_board_is_kept_within_the_prediction(tmp_path):
     # the bound: the autopilot within the predicted residual + 0.3 deg on every maneuver. It holds
     # because the verify phase starts once the estimator has converged after the upload's reboot (ArduPilot's
     # estimator_boot_s): started 8-11 FC s after boot, roll +30 #1 read 0.35-0.40 deg above the prediction
+    # (a phase whose rig log starved can show an extra, split excursion: it has no counterpart to compare)
     excess = {
         row["name"]: row["autopilot_after"]["rms_deg"] - row["ekf_predicted"]["rms_deg"]
         for row in verification["maneuvers"]
+        if "autopilot_after" in row and "ekf_predicted" in row
     }
-    assert max(excess.values()) <= 0.3, excess
+    assert len(excess) == 18 and max(excess.values()) <= 0.3, excess  # every maneuver of the plan compared
     waits = verification["convergence"]
     assert all(w["converged"] and w["boot_s"] >= 40.0 for w in waits.values()), waits
 

@@ -58,14 +58,23 @@ def fit_plot_data(fit_input: Recording, fit, noise: dict[str, NoiseReport]) -> d
 
 
 def maneuver_plot_data(before: AttitudeCheck, after: AttitudeCheck) -> dict:
-    """Per maneuver of the after phase: time from its start, encoder reference, EKF before and after (deg)."""
+    """Per row of verification.json's maneuvers (paired as service.verification.pair_maneuvers): time from its
+    start, encoder reference, EKF before and after (deg; NaN for a phase without that maneuver)."""
+    from mavcal.service.verification import pair_maneuvers
+
     data: dict[str, np.ndarray] = {}
-    for k, (m_b, m_a) in enumerate(zip(before.maneuvers, after.maneuvers, strict=False)):
-        a, b = slice(*m_a.span), slice(*m_b.span)
-        rel = after.t[a] - after.t[a][0]
+    pairs = pair_maneuvers([m.to_dict() for m in before.maneuvers], [m.to_dict() for m in after.maneuvers])
+    for k, (i, j) in enumerate(pairs):
+        main, m = (after, after.maneuvers[j]) if j is not None else (before, before.maneuvers[i])
+        span = slice(*m.span)
+        rel = main.t[span] - main.t[span][0]
         data[f"man_{k}_t"] = rel
-        data[f"man_{k}_ref"] = np.rad2deg(after.reference[a])
-        data[f"man_{k}_after"] = np.rad2deg(after.estimate[a])
-        t_b = before.t[b] - before.t[b][0]
-        data[f"man_{k}_before"] = np.column_stack([np.interp(rel, t_b, np.rad2deg(c)) for c in before.estimate[b].T])
+        data[f"man_{k}_ref"] = np.rad2deg(main.reference[span])
+        for label, check, n in (("after", after, j), ("before", before, i)):
+            if n is None:
+                data[f"man_{k}_{label}"] = np.full((len(rel), 3), np.nan)
+                continue
+            own = slice(*check.maneuvers[n].span)
+            t, est = check.t[own] - check.t[own][0], np.rad2deg(check.estimate[own])
+            data[f"man_{k}_{label}"] = np.column_stack([np.interp(rel, t, c) for c in est.T])
     return data

@@ -11,6 +11,7 @@ maneuver's opening still time.
 from __future__ import annotations
 
 from dataclasses import replace
+from difflib import SequenceMatcher
 
 import numpy as np
 
@@ -26,6 +27,10 @@ from mavcal.service.phase import Phase
 #: The encoders read the opening level pose within this (rad): the held level poses, not a move passing
 #: through level (under an encoder step, 0.088 deg).
 LEVEL_RAD = np.deg2rad(0.05)
+#: the sources scored on the before phase (the others on the after phase)
+BEFORE_SOURCES = ("autopilot_before", "ekf_before", "ekf_predicted")
+#: the verify plan's amplitudes are multiples of this (deg): a maneuver's class for pairing the two phases
+AMPLITUDE_STEP_DEG = 15.0
 
 
 def ekf_check(
@@ -131,14 +136,15 @@ def verify(
         **checks,
     }
     sources = {label: check.to_dict() if check is not None else _none(label) for label, check in every.items()}
-    names = [m["name"] for m in sources["ekf_after"]["maneuvers"]]
     table = []
-    for k, name in enumerate(names):
-        row = {"name": name}
+    for i, j in pair_maneuvers(sources["ekf_before"]["maneuvers"], sources["ekf_after"]["maneuvers"]):
+        row = {}
         for label, s in sources.items():
-            if k < len(s["maneuvers"]):
+            k = i if label in BEFORE_SOURCES else j
+            if k is not None and k < len(s["maneuvers"]):
                 row[label] = s["maneuvers"][k]
-        table.append(row)
+        ref = sources["ekf_after"]["maneuvers"][j] if j is not None else sources["ekf_before"]["maneuvers"][i]
+        table.append({"name": ref["name"], **row})
     verification = {
         "passed": None,  #: set by the session from the verdict
         "uploaded": uploaded,
@@ -147,6 +153,25 @@ def verify(
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
     }
     return verification, checks
+
+
+def pair_maneuvers(before: list[dict], after: list[dict]) -> list[tuple[int | None, int | None]]:
+    """(before index, after index) of the same plan maneuver, in plan order; None where one phase has no
+    counterpart. Paired by order and class (axis, amplitude to AMPLITUDE_STEP_DEG), not by index: a rig log
+    that lost samples under load split one excursion of an after phase in two (19 maneuvers, "pitch -12" then
+    "pitch -30"), and by index every later row compared two different maneuvers."""
+
+    def key(m: dict) -> tuple[str, int]:
+        return m["axis"], round(m["amplitude_deg"] / AMPLITUDE_STEP_DEG)
+
+    matcher = SequenceMatcher(None, [key(m) for m in before], [key(m) for m in after], autojunk=False)
+    pairs: list[tuple[int | None, int | None]] = []
+    for tag, i0, i1, j0, j1 in matcher.get_opcodes():
+        if tag == "equal":
+            pairs += zip(range(i0, i1), range(j0, j1), strict=True)
+        else:  # no counterpart of the same class: reported, never compared
+            pairs += [(i, None) for i in range(i0, i1)] + [(None, j) for j in range(j0, j1)]
+    return pairs
 
 
 def _true_attitude(phase: Phase, geometry) -> Phase:
