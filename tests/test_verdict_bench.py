@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
+from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
 from mavcal.sim.truth import Truth
 from tests.simbench import run_bench
 
@@ -78,6 +79,13 @@ def _same(a: dict[str, float], b: dict[str, float]) -> bool:
     return {n: files.format_value(v) for n, v in a.items()} == {n: files.format_value(b[n]) for n in a}
 
 
+def _restored(backup: dict[str, float], now: dict[str, float]) -> dict[str, float]:
+    """The backup's values a restore puts back: not the gyro offsets the boot learner relearns (INS_GYR_CAL=1) nor
+    what the firmware measures at every boot (the ground pressure: NOT_RESTORED*)."""
+    own = ("INS_GYROFFS_", "INS_GYR2OFFS_", *NOT_RESTORED_PREFIXES)
+    return {n: v for n, v in backup.items() if n in now and n not in NOT_RESTORED and not n.startswith(own)}
+
+
 def _bundle(out: Path) -> tuple[dict, dict, dict]:
     return tuple(json.loads((out / f"{name}.json").read_text()) for name in ("result", "verification", "calibration"))
 
@@ -127,7 +135,7 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     assert result["restored"] and "restored from the backup" in result["error"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     assert backup["INS_GYR_CAL"] == 1  # so the restore's reboot relearns the gyro offsets, as every boot does
-    kept = {n: v for n, v in backup.items() if n in now and not n.startswith(("INS_GYROFFS_", "INS_GYR2OFFS_"))}
+    kept = _restored(backup, now)
     assert _same(kept, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
@@ -144,7 +152,7 @@ def test_an_autopilot_worse_than_before_is_restored(tmp_path):
     assert code == 6, result["error"]
     assert result["restored"] and "restored from the backup" in result["error"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
-    kept = {n: v for n, v in backup.items() if n in now and not n.startswith(("INS_GYROFFS_", "INS_GYR2OFFS_"))}
+    kept = _restored(backup, now)
     assert _same(kept, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "worse than before" and not verdict["mismatches"] and verdict["calibration_ok"]
