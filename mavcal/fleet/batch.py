@@ -262,8 +262,9 @@ class BatchRunner:
         connection = vehicle.connection or rig.fc
         detected: int | None = None
         connect = self._connect or _real_connect()
-        if vehicle.signing_key_file is not None:
-            connect = functools.partial(connect, signing_key=vehicle.signing_key_file)
+        bound = {"sysid": vehicle.sysid, "signing_key": vehicle.signing_key_file}
+        if any(v is not None for v in bound.values()):  # this vehicle only, signed with its key
+            connect = functools.partial(connect, **{k: v for k, v in bound.items() if v is not None})
         try:
             self.operator(rig, vehicle)
             if batch.mount == "detect":

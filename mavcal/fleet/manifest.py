@@ -66,6 +66,7 @@ class VehicleSpec:
     rig: str | None = None
     connection: str | None = None
     signing_key_file: Path | None = None
+    sysid: int | None = None  #: the vehicle's MAVLink system id, when several autopilots share its link
 
     def session_options(self) -> dict[str, Any]:
         """This vehicle's session options by their names in mavcal.service.options (None: the default)."""

@@ -101,8 +101,9 @@ class CalibrateOptions:
                            surfaces=("cli", "api", "batch"))  # fmt: skip
     out: Path | None = _option(help="session folder (default: a new one under ./mavcal-sessions)", surfaces=("cli",))
     fc_sysid: int | None = _option(
-        help="MAVLink system id of the vehicle when several answer", ge=1, lt=256, surfaces=("cli",)
-    )
+        help="MAVLink system id of the vehicle when several answer", ge=1, lt=256, surfaces=("cli", "vehicle"),
+        manifest_key="sysid",
+    )  # fmt: skip
     signing_key: str | None = _option(
         help="MAVLink 2 signing: 64 hex digits or a passphrase (MAVProxy's); never written to the session",
         surfaces=("cli",), exclusive="signing",

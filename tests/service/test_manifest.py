@@ -42,6 +42,7 @@ rig = "rig-a"
 name = "quad-02"
 connection = "udpin:127.0.0.1:14560"
 signing_key_file = "keys/quad-02.key"
+sysid = 7
 """
 
 
@@ -68,6 +69,7 @@ def test_a_full_manifest_reads_with_paths_relative_to_it(tmp_path):
     assert m.vehicles[1].signing_key_file == tmp_path / "keys" / "quad-02.key"
     assert m.vehicles[1].session_options()["signing_key_file"] == tmp_path / "keys" / "quad-02.key"
     assert m.vehicles[0].signing_key_file is None
+    assert m.vehicles[1].sysid == 7 and m.vehicles[1].session_options()["fc_sysid"] == 7
     assert m.rig("rig-b").fc == "udpin:127.0.0.1:14551"
 
 
