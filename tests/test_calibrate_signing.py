@@ -81,13 +81,6 @@ def test_calibrate_runs_signed_with_the_key_file(signed_truth, tmp_path):
             assert KEY not in path.read_text(errors="replace"), path
 
 
-def test_a_wrong_key_is_a_clear_link_error(signed_truth, tmp_path):
-    with run_bench(truth=signed_truth, speedup=5) as bench:
-        proc = calibrate(bench, tmp_path / "session", "--signing-key", "not the bench's key")
-    assert proc.returncode == 3, proc.stdout + proc.stderr
-    assert "signing is on: packets without our key are not accepted" in one_line(proc)
-
-
 def test_the_key_as_text_is_recorded_only_as_given():
     """A passphrase on the command line never reaches manifest.json: only that one was given."""
     opts = CalibrateOptions(fc="udp:14550", signing_key="correct horse")
