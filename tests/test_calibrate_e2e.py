@@ -18,6 +18,7 @@ from mavcal.conventions.sensor_model import Affine3
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES  # what the firmware rewrites itself
+from mavcal.service import journal
 from tests.simbench import run_bench
 
 FLAVOURS = ("ardupilot", "px4")
@@ -72,6 +73,7 @@ def test_demo_passes_with_a_complete_bundle(demo):
 def test_the_vehicle_keeps_the_projection_and_nothing_else_changed(demo):
     out, _, code, held = demo
     assert code == 0
+    assert journal.read(out)["state"] == journal.KEPT and journal.unfinished(out) is None
     uploaded = json.loads((out / "calibration.json").read_text())["projection"]["values"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     expected = {**backup, **uploaded}

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
+from mavcal.service import journal
 from mavcal.sim.truth import Truth
 from tests.simbench import run_bench
 
@@ -133,6 +134,7 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     result, verification, calibration = _bundle(out)
     assert code == 8, result["error"]
     assert result["restored"] and "restored from the backup" in result["error"]
+    assert journal.read(out)["state"] == journal.RESTORED and journal.unfinished(out) is None
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     assert backup["INS_GYR_CAL"] == 1  # so the restore's reboot relearns the gyro offsets, as every boot does
     kept = _restored(backup, now)

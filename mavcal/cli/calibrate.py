@@ -141,9 +141,19 @@ def _calibrate(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def warn_unfinished(session: Path) -> None:
+    """A session whose upload never settled (killed mid-way): say so, and how to put the vehicle back."""
+    from mavcal.service.journal import unfinished
+
+    message = unfinished(session)
+    if message is not None:
+        print(f"mavcal: warning: {message}", file=sys.stderr, flush=True)
+
+
 def _fit(args: argparse.Namespace) -> int:
     from mavcal.service.session import refit
 
+    warn_unfinished(args.session)
     path = refit(args.session)
     print(f"refitted: {path}")
     return 0
@@ -152,6 +162,7 @@ def _fit(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from mavcal.service.report import build_report
 
+    warn_unfinished(args.session)
     print(f"report: {build_report(args.session)}")
     return 0
 
@@ -159,5 +170,6 @@ def _report(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from mavcal.service.export import export
 
+    warn_unfinished(args.session)
     print(f"exported: {export(args.session, args.fmt, args.out)}")
     return 0

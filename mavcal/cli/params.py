@@ -122,6 +122,7 @@ def _export(args: argparse.Namespace) -> int:
 def _restore(args: argparse.Namespace) -> int:
     from mavcal.params import files
     from mavcal.params.upload import restore
+    from mavcal.service import journal
 
     saved = files.read(args.backup).values  # refuse a malformed or empty backup before connecting
     if not saved:
@@ -134,22 +135,30 @@ def _restore(args: argparse.Namespace) -> int:
                 f"{ident.autopilot}): a backup of another firmware? Nothing was restored"
             )
         restored = restore(vehicle, args.backup)
+    bundle = Path(args.backup).resolve().parent.parent  # a session's own backup: its journal is settled now
+    if journal.read(bundle).get("backup") == str(Path(args.backup).resolve()):
+        journal.Journal(bundle, args.fc)(journal.RESTORED, Path(args.backup))
     print(f"restored {len(restored)} parameters from {args.backup}" + (": " + ", ".join(restored) if restored else ""))
     return 0
 
 
 def _upload(args: argparse.Namespace) -> int:
+    from mavcal.cli.calibrate import warn_unfinished
     from mavcal.params import files
     from mavcal.params.autopilot import autopilot
     from mavcal.params.upload import upload
+    from mavcal.service.journal import KEPT, Journal
 
     if not args.session.is_dir():
         raise InputError(f"{args.session} is not a session folder")
+    warn_unfinished(args.session)
+    journal = Journal(args.session, args.fc)
     with _connect(args, args.fc) as vehicle:
         name = autopilot(vehicle.identity.autopilot).param_files[0]
         path = args.session / "params" / name
         if not path.is_file():
             raise InputError(f"{args.session} has no params/{name} for this {vehicle.identity.autopilot} vehicle")
-        report = upload(vehicle, files.read(path).values, args.session)
+        report = upload(vehicle, files.read(path).values, args.session, journal=journal)
+        journal(KEPT)  # uploaded by hand: no verdict follows
     print(report.summary())
     return 0

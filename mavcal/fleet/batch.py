@@ -108,11 +108,14 @@ def restore_interrupted(bundle: Path, connection: str, uid: int, connect: Callab
         return False
     if not backups or int(identity.get("uid") or 0) != uid:
         return False
+    from mavcal.service.journal import RESTORED, Journal
+
     vehicle = connect(connection, timeout=10.0)
     try:
         restore(vehicle, backups[-1])
     finally:
         vehicle.close()
+    Journal(bundle, connection)(RESTORED, backups[-1])
     return True
 
 

@@ -38,6 +38,8 @@ NOT_RESTORED = {
 NOT_RESTORED_PREFIXES = ("STAT_", "BARO1_GND_", "BARO2_GND_", "BARO3_GND_")
 
 Progress = Callable[[str, float], None]
+#: told where the vehicle's changes stand: ("changing" | "changed" | "restored" | "restore failed", the backup)
+JournalHook = Callable[[str, Path], None]
 
 
 class Vehicle(Protocol):
@@ -132,13 +134,15 @@ def upload(
     restore_timeout: float = 30.0,
     neutral: bool = False,
     current: Mapping[str, float] | None = None,
+    journal: JournalHook | None = None,
 ) -> UploadReport:
     """Upload ``values`` safely; ParamError (saying what was restored) if anything goes wrong, UserAbort
     (after restoring likewise) on Ctrl-C.
 
     ``neutral=True`` is for identity values (:func:`neutralise`): the pre-arm checks are expected
     to fail on them, so they are not applied, and no calibration is force-saved. ``current`` saves a
-    second full read when the caller has just fetched every parameter; it becomes the backup.
+    second full read when the caller has just fetched every parameter; it becomes the backup. ``journal``
+    is told before the first parameter is set and after the last (mavcal.service.journal).
     """
     flavour = vehicle.identity.autopilot
     ap = autopilot(flavour)
@@ -154,6 +158,8 @@ def upload(
         return UploadReport(backup, {}, False, notes=("nothing to change: the vehicle already holds these values",))
     touched: list[str] = []
     stage = ""
+    note = journal or (lambda state, backup: None)
+    note("changing", backup)
     try:
         for name, value in changes.items():
             touched.append(name)
@@ -170,10 +176,11 @@ def upload(
         stage = "reading back"
         _read_back(vehicle, changes)
     except (MavcalError, KeyboardInterrupt) as exc:
-        error = _restore_after_failure(vehicle, current, touched, backup, exc, stage, restore_timeout)
+        error = _restore_after_failure(vehicle, current, touched, backup, exc, stage, restore_timeout, note)
         if isinstance(exc, KeyboardInterrupt):
             raise UserAbort(str(error)) from exc
         raise error from exc
+    note("changed", backup)
     changed = {n: (current[n], v) for n, v in changes.items()}
     notes = ap.learner_notes({**current, **changes}, touched)
     return UploadReport(backup, changed, rebooted, tuple(steps), tuple(notes))
@@ -194,15 +201,18 @@ def _restore_after_failure(
     exc: BaseException,
     where: str,
     timeout: float,
+    note: JournalHook,
 ) -> ParamError:
     failed = f"upload failed {where}: {str(exc) or 'interrupted by the user'}"
     try:
         restored = _put_back(vehicle, {n: current[n] for n in touched}, timeout)
     except MavcalError as again:
+        note("restore failed", backup)
         return ParamError(
             f"{failed}; restoring failed too ({again}): the vehicle may hold part of the new values. "
             f"Restore by hand: mavcal params restore {backup} --fc ..."
         )
+    note("restored", backup)
     names = ", ".join(restored) if restored else "nothing needed restoring"
     return ParamError(f"{failed}; restored {len(restored)} parameters from {backup}: {names}")
 

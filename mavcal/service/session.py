@@ -35,6 +35,7 @@ from mavcal.params.values import f32
 from mavcal.service.bundle import new_session_dir, save_rig_log, write_json
 from mavcal.service.fitting import raw_recording
 from mavcal.service.inputs import Inputs, check_inputs
+from mavcal.service.journal import KEPT, RESTORE_FAILED, RESTORED, Journal
 from mavcal.service.options import DEFAULT_THRESHOLDS, CalibrateOptions, signing_key
 from mavcal.service.phase import Phase, load_phase
 from mavcal.service.records import CalibrationRecord, SensorRecord, SessionRecord
@@ -134,6 +135,7 @@ class _Session:
         self.emit = emit
         self.thresholds = {**DEFAULT_THRESHOLDS, **opts.thresholds}
         self.changed = False  #: any parameter written since the backup
+        self.journal = Journal(bundle, opts.fc)  #: where the changes stand, for whoever opens the bundle next
         self.in_force: dict[str, dict[str, float]] = {}  #: per phase, the parameters the vehicle applied
         self.learned: dict[str, dict[str, float]] = {}  #: per phase, values the firmware changed on its own
         self.shortfalls: dict[str, list[str]] = {}
@@ -170,6 +172,8 @@ class _Session:
                     self._settle(vehicle, "verify_after")
                     after = self._record(vehicle, rig, verify, "verify_after")
                     self._verify(fit, projection, data, before, after)
+                    if self.changed:
+                        self.journal(KEPT)
                 except BaseException:
                     self._restore(vehicle)
                     raise
@@ -351,7 +355,7 @@ class _Session:
 
         self.emit("upload")
         self.changed = True
-        report = upload(vehicle, projection.values, self.bundle, current=self.backup)
+        report = upload(vehicle, projection.values, self.bundle, current=self.backup, journal=self.journal)
         settle_reboot = not report.rebooted and autopilot(self.flavour).reboot_settles(list(report.changed))
         if settle_reboot:  # the estimator starts afresh on the new values instead of unlearning the old ones
             self.emit("upload", step="rebooting so that the estimator starts from the new calibration")
@@ -389,7 +393,9 @@ class _Session:
         try:
             restore(vehicle, self.backup)
             self.result.restored = True
+            self.journal(RESTORED, self.backup_path)
         except MavcalError as exc:
+            self.journal(RESTORE_FAILED, self.backup_path)
             self.result.error = (
                 f"restoring the backup failed too ({exc}); restore by hand: mavcal params restore "
                 f"{self.backup_path} --fc {self.opts.fc}"
@@ -479,7 +485,8 @@ def refit(session: Path) -> Path:
         raise manifest.fail("backup must name a file of the bundle's params/ folder")
     backup = files.read(session / "params" / name).values  # written by write_backup
     options = manifest.table("options")
-    fields = {k: options.get(k, float) for k in ("gravity", "field_intensity")}
+    given = [k for k in ("gravity", "field_intensity") if options.data.get(k) is not None]  # null: not given
+    fields = {k: options.get(k, float) for k in given}
     opts = CalibrateOptions(fc=manifest.get("fc", str), **fields)
     autopilot = manifest.table("identity").get("autopilot", str, choices=AUTOPILOT_NAMES)
     sysid = manifest.table("identity").get("sysid", int, None, lo=1, hi=255)
