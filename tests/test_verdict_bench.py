@@ -76,8 +76,10 @@ def _calibrate(tmp_path: Path, truth: Path) -> tuple[int, Path, dict[str, float]
     return proc.returncode, out, now
 
 
-def _same(a: dict[str, float], b: dict[str, float]) -> bool:
-    return {n: files.format_value(v) for n, v in a.items()} == {n: files.format_value(b[n]) for n in a}
+def _differ(a: dict[str, float], b: dict[str, float]) -> dict[str, tuple[str, str]]:
+    """The names of ``a`` whose value on ``b`` is another, as the parameter files write them: (a's, b's)."""
+    out = {n: (files.format_value(v), files.format_value(b[n]) if n in b else "missing") for n, v in a.items()}
+    return {n: pair for n, pair in out.items() if pair[0] != pair[1]}
 
 
 def _restored(backup: dict[str, float], now: dict[str, float]) -> dict[str, float]:
@@ -96,7 +98,7 @@ def test_good_and_holdable_board_is_kept_within_the_prediction(tmp_path):
     result, verification, calibration = _bundle(out)
     assert code == 0, result["error"]
     uploaded = files.read(out / "params" / "params.json").values
-    assert _same(uploaded, now) and not result["restored"]
+    assert not _differ(uploaded, now) and not result["restored"]
     verdict = verification["verdict"]
     assert verdict["outcome"] == "kept" and verdict["passed"] and not verdict["mismatches"]
     assert verification["level"]["autopilot_after"]["tilt_deg"] <= 0.05  # the level trim holds level
@@ -119,7 +121,7 @@ def test_good_but_not_fully_holdable_board_passes_saying_what_remains(tmp_path):
     code, out, now = _calibrate(tmp_path, corner_truth(tmp_path / "truth.toml", holdable=False))
     result, verification, _ = _bundle(out)
     assert code == 0, result["error"]
-    assert _same(files.read(out / "params" / "params.json").values, now) and not result["restored"]
+    assert not _differ(files.read(out / "params" / "params.json").values, now) and not result["restored"]
     verdict = verification["verdict"]
     assert verdict["outcome"] == "kept" and verdict["remains"]
     assert any("cannot hold gyro 1's" in r and "scale" in r for r in verdict["remains"])
@@ -138,7 +140,7 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     assert backup["INS_GYR_CAL"] == 1  # so the restore's reboot relearns the gyro offsets, as every boot does
     kept = _restored(backup, now)
-    assert _same(kept, now)
+    assert not _differ(kept, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
     assert "mapping does not match this firmware" in result["error"]
@@ -155,7 +157,7 @@ def test_an_autopilot_worse_than_before_is_restored(tmp_path):
     assert result["restored"] and "restored from the backup" in result["error"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     kept = _restored(backup, now)
-    assert _same(kept, now)
+    assert not _differ(kept, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "worse than before" and not verdict["mismatches"] and verdict["calibration_ok"]
     assert result["verification"]["verdict"]["outcome"] == "worse than before" and not result["ok"]
