@@ -78,9 +78,11 @@ class Recorder:
 
     # -- the receiver thread's side ---------------------------------------------------------
     def _on_message(self, msg, t_host: float) -> None:
+        if msg.get_srcSystem() != self._vehicle.target[0]:
+            return  # another vehicle or a ground station on the link: not this session's (its components are)
         if self._tlog is not None:
             self._tlog.write(msg.get_msgbuf(), t_host + self.wall_offset)
-        if (msg.get_srcSystem(), msg.get_srcComponent()) != self._vehicle.target:
+        if msg.get_srcComponent() != self._vehicle.target[1]:
             return
         if msg.get_type() == "TIMESYNC":
             self._on_timesync(msg, t_host)

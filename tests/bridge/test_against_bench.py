@@ -94,6 +94,45 @@ def test_bad_connection_string_and_backend_are_input_errors():
         connect("udp:14550", backend="grpc")
 
 
+def test_the_recording_holds_the_vehicle_s_system_only(ap, tmp_path):
+    """Another autopilot (sysid 2) and a ground station send on the same port: the .tlog keeps sysid 1's
+    messages only (it used to keep all, and a replay had to be told which vehicle to fit)."""
+    stop = threading.Event()
+
+    def others() -> None:
+        second = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=2, source_component=1)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.port}", source_system=255, source_component=190)
+        while not stop.is_set():
+            second.mav.heartbeat_send(2, 3, 0, 0, 3)
+            second.mav.raw_imu_send(0, 200, 0, 4096, 0, 0, 0, 0, 0, 0, 0, 25)
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            time.sleep(0.01)
+        for conn in (second, gcs):
+            conn.close()
+
+    tlog = tmp_path / "two.tlog"
+    thread = threading.Thread(target=others, daemon=True)
+    thread.start()
+    try:
+        with connect(ap.fc, sysid=1, timeout=10) as vehicle:
+            rec = vehicle.record({"RAW_IMU": 50}, tlog=tlog)
+            assert _wait(lambda: rec.count("acc", 0) >= 100, 30.0)
+            rec.stop()
+    finally:
+        stop.set()
+        thread.join()
+    senders = {msg.get_srcSystem() for msg in _tlog_messages(tlog)}
+    assert senders == {1}
+    assert replay(tlog).target == (1, 1)
+
+
+def _tlog_messages(path):
+    conn = mavutil.mavlink_connection(str(path))
+    while (msg := conn.recv_match()) is not None:
+        if msg.get_type() != "BAD_DATA":
+            yield msg
+
+
 def test_record_10_simulated_seconds_at_200_hz_without_loss(ap, tmp_path):
     tlog = tmp_path / "session.tlog"
     with connect(ap.fc) as vehicle:
