@@ -243,8 +243,10 @@ def driver_step(params: Params, sensor: str, stream_instance: int) -> float:
 
 
 def self_learned(params: Params) -> list[str]:
-    """Nothing while running: INS_GYR_CAL learns the gyro offsets only at boot (mavcal turns it off)."""
-    return []
+    """The declination, with COMPASS_AUTODEC on (the default): the firmware writes COMPASS_DEC from its GPS
+    position once it has a fix (SITL: about 46 s after boot, inside a session since the settle waits 40 s).
+    No calibration value: INS_GYR_CAL learns the gyro offsets only at boot (mavcal turns it off)."""
+    return ["COMPASS_DEC"] if "COMPASS_DEC" in params and params.get("COMPASS_AUTODEC", 1) != 0 else []
 
 
 def attitude_trim(params: Params) -> np.ndarray:

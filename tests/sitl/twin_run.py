@@ -168,14 +168,18 @@ def read_parameters(fc: str) -> dict[str, float]:
 
 def changed_parameters(backup: dict[str, float], after: dict[str, float]) -> dict[str, tuple[float, float]]:
     """Parameters that differ from the backup, float32-exact, except those the firmware itself rewrites
-    (counters, and the barometer's ground pressure it measures at every boot: NOT_RESTORED*)."""
+    (counters, the barometer's ground pressure it measures at every boot: NOT_RESTORED*; the declination it
+    sets from its GPS fix: Autopilot.self_learned)."""
+    from mavcal.params.autopilot import autopilot
     from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
+
+    learned = set(autopilot("ardupilot").self_learned(backup))
 
     def f32(v: float) -> float:
         return float(np.float32(v))
 
     def own(n: str) -> bool:
-        return n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES)
+        return n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES) or n in learned
 
     return {
         n: (v, after.get(n, float("nan")))
