@@ -94,9 +94,11 @@ def test_bad_connection_string_and_backend_are_input_errors():
         connect("udp:14550", backend="grpc")
 
 
-def test_the_recording_holds_the_vehicle_s_system_only(ap, tmp_path):
+def test_the_recording_holds_the_vehicle_s_system_only(own_bench, tmp_path):
     """Another autopilot (sysid 2) and a ground station send on the same port: the .tlog keeps sysid 1's
-    messages only (it used to keep all, and a replay had to be told which vehicle to fit)."""
+    messages only (it used to keep all, and a replay had to be told which vehicle to fit). A bench of its own:
+    the stream rate it sets would count as missing samples in the next test's faster recording."""
+    ap = own_bench()
     stop = threading.Event()
 
     def others() -> None:
