@@ -19,7 +19,7 @@ from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES  # what the firmware rewrites itself
 from mavcal.service import journal
-from tests.simbench import run_bench
+from tests.simbench import bias_walk_sigma, run_bench
 
 FLAVOURS = ("ardupilot", "px4")
 #: the bench's clock speed-up (lower it on a loaded machine: the servo bus falls behind first)
@@ -98,7 +98,8 @@ def test_primary_sensor_fits_within_three_sigma_of_the_truth(demo, sensor):
     fit = json.loads((out / "calibration.json").read_text())["sensors"][f"{sensor}0"]
     expected = _truth_of(truth, sensor, 0).inverse()  # a perfect fit inverts the forward model
     k_err = (np.array(fit["K"]) - expected.A) / np.array(fit["sigma_K"])
-    b_err = (np.array(fit["b"]) - expected.c) / np.array(fit["sigma_b"])
+    walk = bias_walk_sigma(truth["imu"][0], out).get(f"{sensor}0", 0.0)  # the bias wandered since boot
+    b_err = (np.array(fit["b"]) - expected.c) / np.hypot(fit["sigma_b"], walk)
     assert np.max(np.abs(k_err)) < 3 and np.max(np.abs(b_err)) < 3, (k_err.round(1), b_err.round(1))
 
 

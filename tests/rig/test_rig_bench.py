@@ -115,7 +115,7 @@ def test_plan_logged_within_encoder_error(tmp_path):
         assert len(held) >= 2 and not log.moving[log.segment == i].any()
         assert np.all(np.abs(held - np.array(plan.segments[i].euler)) <= tol)
         span = np.ptp(log.t_servo[log.segment == i])  # no FC: 30 samples at 100 Hz on the servo clock
-        assert 0.3 <= span < 0.3 + 2.0
+        assert 0.3 - 1e-9 <= span < 0.3 + 2.0  # 30 ticks of 10 ms, summed in floating point
     for i in (1, 2):  # a motion starts only once the servos stand still (a hold starts on that very sample)
         first = np.flatnonzero(log.segment == i)[0]
         assert not log.moving[first - 1]

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mavcal.service.simproc import run_bench
+from tests.simbench import bias_walk_sigma
 
 #: bench clock speed-up; the sim must keep up with it (lower it on a loaded machine)
 SPEEDUP = float(os.environ.get("MAVCAL_TEST_SPEEDUP", "8"))
@@ -104,10 +105,12 @@ def expected_fit(truth: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def outside_3_sigma(calibration: dict, truth: dict) -> list[str]:
-    """Every fitted element of K and b farther than 3 sigma from the truth (empty: all inside)."""
+def outside_3_sigma(calibration: dict, truth: dict, bundle: Path) -> list[str]:
+    """Every fitted element of K and b farther than 3 sigma from the truth (empty: all inside); a bias's sigma
+    with the bench IMU's random walk since boot added (tests.simbench.bias_walk_sigma)."""
     misses = []
     expected = expected_fit(truth)
+    walk = bias_walk_sigma(truth["imu"][0], bundle)
     sensors = calibration["sensors"]
     assert set(expected) & set(sensors), f"no fitted sensor to check: {sorted(sensors)}"
     for sensor, fit in sensors.items():
@@ -116,7 +119,7 @@ def outside_3_sigma(calibration: dict, truth: dict) -> list[str]:
         k_true, b_true = expected[sensor]
         for name, value, sigma, true in (
             ("K", fit["K"], fit["sigma_K"], k_true),
-            ("b", fit["b"], fit["sigma_b"], b_true),
+            ("b", fit["b"], np.hypot(fit["sigma_b"], walk.get(sensor, 0.0)), b_true),
         ):
             value, sigma = np.asarray(value, float), np.asarray(sigma, float)
             z = np.abs(value - true) / sigma

@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 import zipfile
+from pathlib import Path
 
 import httpx
 import pytest
@@ -315,7 +316,7 @@ def test_a_real_job_on_the_bench_streams_progress_and_lands_within_3_sigma(tmp_p
     assert len(set(phases)) >= 3, phases
     session = store.session(ended["session_id"])
     assert session["uid"] == truth_uid(truth) and session["verification_passed"] is True
-    assert not outside_3_sigma(session["calibration"], truth)
+    assert not outside_3_sigma(session["calibration"], truth, Path(session["bundle"]))
     store.close()
 
 

@@ -48,7 +48,7 @@ def check_results(store: Store, batch: str, truths: dict[str, dict]) -> None:
         assert entries[vehicle]["status"] == "done", (vehicle, session["error"])
         assert session["ok"] and session["uid"] == truth_uid(truth), vehicle
         assert session["verification_passed"] is True, vehicle
-        misses = outside_3_sigma(session["calibration"], truth)
+        misses = outside_3_sigma(session["calibration"], truth, Path(session["bundle"]))
         assert not misses, f"{vehicle}: " + "; ".join(misses)
 
 
