@@ -5,7 +5,16 @@ from pathlib import Path
 
 from mavcal.service.simproc import Bench, free_udp_port, run_bench
 
-__all__ = ["Bench", "bias_walk_sigma", "free_udp_port", "run_bench"]
+__all__ = ["Bench", "bias_walk_sigma", "default_truth", "free_udp_port", "run_bench"]
+
+
+def default_truth(seed: int) -> str:
+    """The bench's default truth for ``seed`` as `mavcal sim --write-default-truth` writes it (TOML text)."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "mavcal", "sim", "--write-default-truth", "--seed", str(seed)]
+    return subprocess.run(command, check=True, capture_output=True, text=True).stdout
 
 
 def bias_walk_sigma(imu: dict, bundle: Path) -> dict[str, float]:

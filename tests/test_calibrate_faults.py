@@ -13,19 +13,14 @@ import pytest
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.params.autopilot import autopilot
-from tests.simbench import run_bench
+from tests.simbench import default_truth, run_bench
 
 OUTAGE = (110.0, 170.0)  #: simulated seconds: inside the calibration plan (the verify phase before takes ~65 s)
 
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_link_lost_in_mid_plan_stops_the_rig_and_leaves_the_vehicle_as_it_was(tmp_path, flavour):
-    default = subprocess.run(
-        [sys.executable, "-m", "mavcal", "sim", "--write-default-truth", "--seed", "3"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
+    default = default_truth(3)
     assert "outage = []" in default
     truth = tmp_path / "truth.toml"
     truth.write_text(default.replace("outage = []", f"outage = [{OUTAGE[0]}, {OUTAGE[1]}]"))

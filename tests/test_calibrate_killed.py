@@ -13,7 +13,7 @@ from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.params.upload import NOT_RESTORED_PREFIXES
 from mavcal.service import journal
-from tests.simbench import run_bench
+from tests.simbench import default_truth, run_bench
 
 
 def mavcal(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -22,7 +22,7 @@ def mavcal(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 def test_a_run_killed_mid_upload_is_found_by_the_next_command_and_restored(tmp_path):
     truth = tmp_path / "truth.toml"
-    truth.write_text(mavcal("sim", "--write-default-truth", "--seed", "3").stdout)
+    truth.write_text(default_truth(3))
     out = tmp_path / "session"
     with run_bench(truth=truth, speedup=5) as bench:
         cmd = [sys.executable, "-m", "mavcal", "calibrate", "--fc", bench.fc, "--rig", bench.serial]

@@ -14,19 +14,14 @@ from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.service.options import CalibrateOptions
 from mavcal.service.session import _recorded_options
-from tests.simbench import run_bench
+from tests.simbench import default_truth, run_bench
 
 KEY = "5e" * 32  #: 64 hex digits: the key itself (not a passphrase)
 
 
 @pytest.fixture
 def signed_truth(tmp_path):
-    default = subprocess.run(
-        [sys.executable, "-m", "mavcal", "sim", "--write-default-truth", "--seed", "3"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
+    default = default_truth(3)
     assert 'signing_key = ""' in default
     truth = tmp_path / "truth.toml"
     truth.write_text(default.replace('signing_key = ""', f'signing_key = "{KEY}"'))
