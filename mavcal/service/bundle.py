@@ -7,7 +7,8 @@ Layout (documented in README.md):
   verify_before.tlog / verify_after.tlog   the FC during the verify maneuvers
   rig_calibration.npz, rig_verify_before.npz, rig_verify_after.npz   the rig logs (mavcal.samples.RigLog)
   calibration.json     per sensor/instance K, b, 1-sigma, residuals, projection and what was lost
-  params/              the projected parameters as .param, MAVProxy .parm, QGC .params and JSON
+  params/              the projected parameters as .param, MAVProxy .parm, QGC .params and JSON;
+                       journal.json: where the changes to the vehicle stand (mavcal.service.journal)
   verification.json    per maneuver attitude error before/after (mavcal EKF and the autopilot's ATTITUDE)
   report.html          a self-contained page with the plots
 """
