@@ -64,11 +64,13 @@ def write_truth(folder: Path) -> Path:
     return path
 
 
-def settled_means(rec, n: int = 8, skip: int = 4, timeout: float = 15.0) -> dict[tuple[str, int, str], np.ndarray]:
+def settled_means(rec, n: int = 8, skip: int = 25, timeout: float = 15.0) -> dict[tuple[str, int, str], np.ndarray]:
     """The mean of ``n`` samples per stream, taken after ``skip`` more samples arrived from now on.
 
-    Dwell is counted in FC samples, never in host time; ``timeout`` only stops a dead link hanging.
-    """
+    Dwell is counted in FC samples, never in host time; ``timeout`` only stops a dead link hanging. ``skip``
+    spans two reads of ArduPilot's 10 Hz compass (repeated in the 100 Hz streams): a read averages what came
+    since the previous one, so the first after a parameter change may still hold samples from before it (4
+    failed 1 run in 4: mag0 0.0145 off)."""
     start = {key: len(rec.series(key[0], key[1], key[2])) for key in STREAMS}
     deadline = time.monotonic() + timeout
     while True:
