@@ -265,9 +265,9 @@ class BatchRunner:
         connection = vehicle.connection or rig.fc
         detected: int | None = None
         connect = self._connect or _real_connect()
-        bound = {"sysid": vehicle.sysid, "signing_key": vehicle.signing_key_file}
-        if any(v is not None for v in bound.values()):  # this vehicle only, signed with its key
-            connect = functools.partial(connect, **{k: v for k, v in bound.items() if v is not None})
+        given = (("sysid", vehicle.sysid), ("signing_key", vehicle.signing_key_file))
+        if bound := {name: value for name, value in given if value is not None}:  # this vehicle, signed with its key
+            connect = functools.partial(connect, **bound)
         try:
             self.operator(rig, vehicle)
             if batch.mount == "detect":
