@@ -17,9 +17,9 @@ import pytest
 from mavcal.conventions.sensor_model import Affine3
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
-from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES  # what the firmware rewrites itself
 from mavcal.service import journal
 from tests.simbench import bias_walk_sigma, run_bench
+from tests.vehicle_params import changed_parameters
 
 FLAVOURS = ("ardupilot", "px4")
 #: the bench's clock speed-up (lower it on a loaded machine: the servo bus falls behind first)
@@ -74,11 +74,10 @@ def test_the_vehicle_keeps_the_projection_and_nothing_else_changed(demo):
     out, _, code, held = demo
     assert code == 0
     assert journal.read(out)["state"] == journal.KEPT and journal.unfinished(out) is None
-    uploaded = json.loads((out / "calibration.json").read_text())["projection"]["values"]
+    calibration = json.loads((out / "calibration.json").read_text())
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
-    expected = {**backup, **uploaded}
-    kept = [n for n in held if n in expected and n not in NOT_RESTORED and not n.startswith(NOT_RESTORED_PREFIXES)]
-    assert {n: files.format_value(held[n]) for n in kept} == {n: files.format_value(expected[n]) for n in kept}
+    expected = {**backup, **calibration["projection"]["values"]}
+    assert not changed_parameters(expected, held, calibration["autopilot"])
 
 
 def _truth_of(truth: dict, sensor: str, instance: int) -> Affine3:

@@ -12,8 +12,8 @@ import pytest
 
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
-from mavcal.params.autopilot import autopilot
 from tests.simbench import default_truth, run_bench
+from tests.vehicle_params import changed_parameters
 
 OUTAGE = (110.0, 170.0)  #: simulated seconds: inside the calibration plan (the verify phase before takes ~65 s)
 
@@ -64,7 +64,4 @@ def test_link_lost_in_mid_plan_stops_the_rig_and_leaves_the_vehicle_as_it_was(tm
         backup = files.read(next((out / "params").glob("backup-*.params"))).values
         with connect(bench.fc, timeout=60) as vehicle:  # once the outage is over
             now = vehicle.params.get_many(sorted(backup))
-        own = set(autopilot(flavour).self_learned(backup))  # PX4's online gyro calibration saves as it likes
-        assert {n: files.format_value(v) for n, v in now.items() if n not in own} == {
-            n: files.format_value(v) for n, v in backup.items() if n not in own
-        }
+        assert not changed_parameters(backup, now, flavour)

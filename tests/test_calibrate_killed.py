@@ -11,9 +11,9 @@ import time
 
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
-from mavcal.params.upload import NOT_RESTORED_PREFIXES
 from mavcal.service import journal
 from tests.simbench import default_truth, run_bench
+from tests.vehicle_params import changed_parameters
 
 
 def mavcal(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -52,8 +52,4 @@ def test_a_run_killed_mid_upload_is_found_by_the_next_command_and_restored(tmp_p
         with connect(bench.fc, timeout=60) as vehicle:
             vehicle.wait_started(("INS_ACC_ID", "INS_GYR_ID"), timeout=30.0)
             now = vehicle.params.get_many(sorted(backup))
-    # what the firmware measures again at each boot (INS_GYR_CAL=1, ground pressure) is never written back
-    relearned = {n for n in backup if n.startswith(("INS_GYROFFS", "INS_GYR2OFFS", *NOT_RESTORED_PREFIXES))}
-    assert {n: files.format_value(v) for n, v in now.items() if n not in relearned} == {
-        n: files.format_value(v) for n, v in backup.items() if n not in relearned
-    }
+    assert not changed_parameters(backup, now)

@@ -15,10 +15,10 @@ from scipy.spatial.transform import Rotation
 
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
-from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
 from mavcal.service import journal
 from mavcal.sim.truth import Truth
 from tests.simbench import run_bench
+from tests.vehicle_params import changed_parameters
 
 G = 9.80665
 BOARD = Rotation.from_euler("ZYX", [0.8, -1.2, 1.5], degrees=True).as_matrix()  #: body <- sensor, shared
@@ -82,13 +82,6 @@ def _differ(a: dict[str, float], b: dict[str, float]) -> dict[str, tuple[str, st
     return {n: pair for n, pair in out.items() if pair[0] != pair[1]}
 
 
-def _restored(backup: dict[str, float], now: dict[str, float]) -> dict[str, float]:
-    """The backup's values a restore puts back: not the gyro offsets the boot learner relearns (INS_GYR_CAL=1) nor
-    what the firmware measures at every boot (the ground pressure: NOT_RESTORED*)."""
-    own = ("INS_GYROFFS_", "INS_GYR2OFFS_", *NOT_RESTORED_PREFIXES)
-    return {n: v for n, v in backup.items() if n in now and n not in NOT_RESTORED and not n.startswith(own)}
-
-
 def _bundle(out: Path) -> tuple[dict, dict, dict]:
     return tuple(json.loads((out / f"{name}.json").read_text()) for name in ("result", "verification", "calibration"))
 
@@ -139,8 +132,7 @@ def test_a_wrong_offset_sign_in_the_firmware_chain_is_caught_as_a_mapping_mismat
     assert journal.read(out)["state"] == journal.RESTORED and journal.unfinished(out) is None
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
     assert backup["INS_GYR_CAL"] == 1  # so the restore's reboot relearns the gyro offsets, as every boot does
-    kept = _restored(backup, now)
-    assert not _differ(kept, now)
+    assert not changed_parameters(backup, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "mapping mismatch" and verdict["mismatches"]
     assert "mapping does not match this firmware" in result["error"]
@@ -156,8 +148,7 @@ def test_an_autopilot_worse_than_before_is_restored(tmp_path):
     assert code == 6, result["error"]
     assert result["restored"] and "restored from the backup" in result["error"]
     backup = files.read(next((out / "params").glob("backup-*.params"))).values
-    kept = _restored(backup, now)
-    assert not _differ(kept, now)
+    assert not changed_parameters(backup, now)
     verdict = verification["verdict"]
     assert verdict["outcome"] == "worse than before" and not verdict["mismatches"] and verdict["calibration_ok"]
     assert result["verification"]["verdict"]["outcome"] == "worse than before" and not result["ok"]

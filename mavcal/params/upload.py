@@ -243,11 +243,27 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
         except RebootRefused:
             pass  # it did not reboot for the upload either: the new values never acted, the old ones will
         else:  # a boot-time learner put back on (ArduPilot INS_GYR_CAL=1) relearns the gyro offsets at this boot
-            if any(values.get(n) == 1 for n in ap.boot_learners):
-                relearned = {n for i in ap.instances(values, "gyro") for n in ap.offset_names("gyro", i)}
-                expected = {n: v for n, v in values.items() if n not in relearned}
+            relearned = relearned_at_boot(ap, values)
+            expected = {n: v for n, v in values.items() if n not in relearned}
     _read_back(vehicle, expected)
     return list(values)
+
+
+def relearned_at_boot(ap: Autopilot, params: Mapping[str, float]) -> set[str]:
+    """The gyro offsets that a boot-time learner left on by ``params`` (ArduPilot INS_GYR_CAL=1) relearns at boot."""
+    if not any(params.get(n) == 1 for n in ap.boot_learners):
+        return set()
+    return {n for i in ap.instances(params, "gyro") for n in ap.offset_names("gyro", i)}
+
+
+def firmware_owned(flavour: str, params: Mapping[str, float]) -> set[str]:
+    """The names of ``params`` that the firmware writes by itself, so that no comparison of a vehicle with what
+    mavcal left on it (a backup, an upload) may count them: counters and bookkeeping (NOT_RESTORED), what it
+    measures at every boot (NOT_RESTORED_PREFIXES), what it learns while it runs (``Autopilot.self_learned``) and
+    the gyro offsets relearned at boot (:func:`relearned_at_boot`)."""
+    ap = autopilot(flavour)
+    owned = {n for n in params if n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES)}
+    return owned | set(ap.self_learned(params)) | relearned_at_boot(ap, params)
 
 
 def restore(vehicle: Vehicle, backup: str | Path | Mapping[str, float], *, timeout: float = 30.0) -> list[str]:

@@ -22,10 +22,11 @@ from mavcal.params import files
 from mavcal.params.autopilot import autopilot
 from mavcal.params.neutral import raw_from_reported, stream_chain
 from mavcal.params.projection import project
-from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES, neutralise, read_all, restore, upload
+from mavcal.params.upload import neutralise, read_all, restore, upload
 from mavcal.sim.truth import Imu, Truth
 from tests.params.bench import RATES, SPEEDUP, TRUTH, settled_means, tolerance, write_truth
 from tests.simbench import run_bench
+from tests.vehicle_params import changed_parameters
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -343,9 +344,5 @@ def test_an_upload_interrupted_after_enabling_the_custom_rotation_leaves_the_veh
         with pytest.raises(UserAbort, match="interrupted by the user; restored"):
             upload(vehicle, projection.values, tmp_path, on_progress=interrupt, current=current)
         assert not set(CUSTOM) & set(vehicle.params.fetch_all())
-        assert _kept(read_all(vehicle)) == _kept(current)
-
-
-def _kept(values: dict[str, float]) -> dict[str, float]:
-    """The values a restore puts back: not what the firmware measures itself (the ground pressure, at each boot)."""
-    return {n: v for n, v in values.items() if n not in NOT_RESTORED and not n.startswith(NOT_RESTORED_PREFIXES)}
+        now = read_all(vehicle)
+        assert now.keys() == current.keys() and not changed_parameters(current, now)

@@ -23,13 +23,13 @@ from mavcal.params.rotations import euler_deg_matrix
 from tests.sitl.twin_run import (
     Run,
     TruthPair,
-    changed_parameters,
     fit_sigmas,
     pairs,
     plate_rotation,
     run_all,
     sensor_truth,
 )
+from tests.vehicle_params import changed_parameters
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(2400)]
 

@@ -16,6 +16,7 @@ import pytest
 from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from tests.sitl.px4twin import calibrate, px4_twin
+from tests.vehicle_params import changed_parameters
 
 pytestmark = pytest.mark.sitl
 
@@ -124,6 +125,5 @@ def test_interrupted_after_the_upload_leaves_every_parameter_as_it_was(px4_sitl,
         backup = files.read(next((out / "params").glob("backup-*.params"))).values
         with connect(twin.fc, timeout=30) as vehicle:
             now = vehicle.params.fetch_all()
-    fmt = files.format_value
-    changed = {n: (backup[n], now[n]) for n in backup if n in now and fmt(now[n]) != fmt(backup[n])}
-    assert not {n: v for n, v in changed.items() if n != "_HASH_CHECK"}, changed
+    changed = changed_parameters(backup, now, "px4")
+    assert not changed, changed

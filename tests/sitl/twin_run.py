@@ -166,28 +166,6 @@ def read_parameters(fc: str) -> dict[str, float]:
         return read_all(vehicle)
 
 
-def changed_parameters(backup: dict[str, float], after: dict[str, float]) -> dict[str, tuple[float, float]]:
-    """Parameters that differ from the backup, float32-exact, except those the firmware itself rewrites
-    (counters, the barometer's ground pressure it measures at every boot: NOT_RESTORED*; the declination it
-    sets from its GPS fix: Autopilot.self_learned)."""
-    from mavcal.params.autopilot import autopilot
-    from mavcal.params.upload import NOT_RESTORED, NOT_RESTORED_PREFIXES
-
-    learned = set(autopilot("ardupilot").self_learned(backup))
-
-    def f32(v: float) -> float:
-        return float(np.float32(v))
-
-    def own(n: str) -> bool:
-        return n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES) or n in learned
-
-    return {
-        n: (v, after.get(n, float("nan")))
-        for n, v in backup.items()
-        if not own(n) and f32(after.get(n, float("nan"))) != f32(v)
-    }
-
-
 def load_run(workdir: Path) -> Run:
     """A finished run back from its folder (run.json and the session bundle)."""
     d = json.loads((workdir / "run.json").read_text())
