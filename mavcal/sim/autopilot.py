@@ -98,6 +98,7 @@ class Autopilot:
         self.k = 0  # index of the next firmware sample
         self.unix0 = time.time()
         self.param_queue: deque[tuple[str, int, int]] = deque()  #: (name, index, count) still to send
+        self.param_sets = 0  #: PARAM_SETs stored since the bench started (the truth's fc.reset_at_param_set)
         self._boot(0.0)
 
     def _sign(self, key: bytes) -> None:
@@ -424,6 +425,11 @@ class Autopilot:
         name = _param_name(msg.param_id)
         raw4 = _raw_param_value(bytes(msg.get_msgbuf()))
         echo = self.fw.handle_set(name, raw4, msg.param_type)
+        if echo:
+            self.param_sets += 1
+            if self.param_sets == self.truth.fc.reset_at_param_set:  # stored, then power gone before the answer
+                self._power_cycle(t)
+                return
         if echo and self.online_gyro_cal is not None:
             self.online_gyro_cal.parameters_changed(t)
         for n in echo or ():
@@ -474,12 +480,16 @@ class Autopilot:
                 return
             self._ack(t, cmd, ACCEPTED)
             self.link.flush(t)
-            fc = self.truth.fc
-            self._boot(t + fc.reboot_time - fc.boot_delay)
+            self._power_cycle(t)
         elif cmd == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             self._preflight_calibration(t, msg)
         else:
             self._ack(t, cmd, UNSUPPORTED)
+
+    def _power_cycle(self, t: float) -> None:
+        """Restart: the link is quiet for the truth's reboot time, then the firmware boots afresh."""
+        fc = self.truth.fc
+        self._boot(t + fc.reboot_time - fc.boot_delay)
 
     def _set_message_interval(self, t: float, msg_id: int, interval_us: float) -> int:
         name = MSG_NAMES.get(msg_id)

@@ -7,7 +7,7 @@ the Status Return Level and Return Delay Time rules of the e-manual. Like a wire
 Rate(8) differs from the port's termios speed hears nothing, and (``wire_timing``) a reply arrives only
 after the bytes would have crossed the wire: ``bytes * 10 / baud`` for the request and each reply plus
 the Return Delay Time, in host seconds. Status packets can be dropped or corrupted with the truth's
-probabilities.
+probabilities, all the time or inside its fault window of simulated time.
 """
 
 from __future__ import annotations
@@ -145,7 +145,7 @@ class RigEmulator:
         listening = [s for s in self.servos if not self.truth.baud_check or s.baud == baud]
         byte_time = 10.0 / baud if self.truth.wire_timing and baud else 0.0
         t_wire = max(now, self._bus_free) + packet.wire_length * byte_time
-        p_drop, p_bad = self.truth.status_drop_probability, self.truth.status_corrupt_probability
+        p_drop, p_bad = self._status_fault_chances()
         out = []
         for servo, reply in self._execute(packet, listening):
             t_wire += servo.return_delay_s * (byte_time > 0) + len(reply) * byte_time
@@ -156,6 +156,13 @@ class RigEmulator:
         if out:  # one write when the last reply is through: fewer wake-ups, same end time
             self._outbox.append((t_wire, b"".join(out)))
         self._bus_free = t_wire
+
+    def _status_fault_chances(self) -> tuple[float, float]:
+        """(drop, corrupt) probabilities of a status packet now: the truth's, inside its fault window if it has one."""
+        window = self.truth.status_fault_window
+        if window and not window[0] <= self._clock.now() <= window[1]:
+            return 0.0, 0.0
+        return self.truth.status_drop_probability, self.truth.status_corrupt_probability
 
     def _execute(self, packet: Packet, servos: list[XL330]) -> list[tuple[XL330, bytes]]:
         """Run one instruction on the servos that hear it; the status packets to send, in bus order."""

@@ -7,6 +7,7 @@ Schema (TOML; every key optional, the defaults are those of an ideal rig)::
     wire_timing = true               # deliver replies after their wire time: bytes * 10 / baud (host s)
     status_drop_probability = 0.0    # chance that a status packet is lost
     status_corrupt_probability = 0.0 # chance that a status packet arrives with a bad CRC
+    status_fault_window = []         # [t0, t1] simulated s: the drop/corrupt chances apply only then ([] = always)
     fault_seed = 0                   # seed of the drop/corrupt draws
 
     [rig.roll]                       # likewise [rig.pitch] and [rig.yaw]
@@ -33,6 +34,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from mavcal.errors import brief
 from mavcal.tomlfile import Table
 
 JOINT_NAMES = ("roll", "pitch", "yaw")  #: the order of every angle triple in mavcal
@@ -94,6 +96,7 @@ class RigTruth:
     wire_timing: bool = True
     status_drop_probability: float = 0.0
     status_corrupt_probability: float = 0.0
+    status_fault_window: list[float] = field(default_factory=list)
     fault_seed: int = 0
 
     @property
@@ -113,6 +116,13 @@ class RigTruth:
             setattr(truth, name, t.get(name, float, 0.0, lo=0.0, hi=1.0))
         if truth.status_drop_probability + truth.status_corrupt_probability > 1.0:
             raise t.fail("rig.status_drop_probability + rig.status_corrupt_probability must not exceed 1")
+        window = t.data.get("status_fault_window", [])
+        if not isinstance(window, list) or len(window) not in (0, 2):
+            raise t.fail(f"rig.status_fault_window must be [t0, t1] in simulated seconds, got {brief(window)}")
+        key = "status_fault_window"
+        truth.status_fault_window = [Table({key: v}, t.source, t.path).get(key, float, lo=0.0) for v in window]
+        if window and truth.status_fault_window[1] < truth.status_fault_window[0]:
+            raise t.fail(f"rig.status_fault_window must have t1 >= t0, got {brief(window)}")
         truth.fault_seed = t.get("fault_seed", int, 0, lo=0, hi=2**63 - 1)
         ids = [j.id for j in truth.joints]
         if len(set(ids)) != 3:
@@ -141,6 +151,7 @@ class RigTruth:
             wire_timing=self.wire_timing,
             status_drop_probability=self.status_drop_probability,
             status_corrupt_probability=self.status_corrupt_probability,
+            status_fault_window=self.status_fault_window,
             fault_seed=self.fault_seed,
         )
         return d

@@ -66,6 +66,8 @@ chain_fault = ""              # a mapping error injected on purpose: "accel_offs
                               # is right (tests the verdict's worse-than-before rule)
 signing_key = ""              # MAVLink 2 signing: 64 hex digits; the FC then signs what it sends and drops every
                               # packet not signed with it, as a firmware with a signing key set does
+reset_at_param_set = 0        # the FC resets by itself (a brownout, a watchdog) right after storing the Nth
+                              # PARAM_SET since the bench started, before it answers; 0 = never
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -262,9 +264,11 @@ class Fc:
     reboot: str = ""
     chain_fault: str = ""
     signing_key: str = ""
+    reset_at_param_set: int = 0
 
     def __post_init__(self) -> None:
         self.highres_mag_bug = bool(self.highres_mag_bug)
+        self.reset_at_param_set = int(_nonneg(self.reset_at_param_set, "fc.reset_at_param_set"))
         try:
             if self.signing_key and len(bytes.fromhex(str(self.signing_key))) != 32:
                 raise ValueError

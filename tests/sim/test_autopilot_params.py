@@ -143,6 +143,21 @@ def test_reboot_goes_quiet_restarts_boot_time_and_clears_streams(bench):
     assert param_read(conn, "INS_ACCOFFS_Z").param_value == pytest.approx(0.5)
 
 
+def test_a_reset_at_the_nth_parameter_set_keeps_that_value_goes_quiet_and_answers_nothing(tmp_path):
+    t = Truth.ideal()
+    t.fc.reset_at_param_set = 2
+    with run_bench(truth=write_truth(tmp_path, t), speedup=SPEEDUP, workdir=tmp_path) as b:
+        conn = connect(b)
+        assert param_set(conn, "INS_ACCOFFS_X", 0.25)  # the first is answered
+        t0 = time.monotonic()
+        assert not param_set(conn, "INS_ACCOFFS_Y", -0.5, timeout=0.5)  # the second resets the FC before its echo
+        drain(conn)
+        assert wait_for(conn, "HEARTBEAT", timeout=15) is not None
+        assert 4.0 < (time.monotonic() - t0) * SPEEDUP < 8.0  # fc.reboot_time
+        assert param_read(conn, "INS_ACCOFFS_Y").param_value == pytest.approx(-0.5)
+        assert param_set(conn, "INS_ACCOFFS_Z", 0.125)  # once only
+
+
 def test_values_survive_a_restart_of_the_sim(bench, workdir):
     b, _ = bench
     b.process.send_signal(2)

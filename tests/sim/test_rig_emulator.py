@@ -348,6 +348,20 @@ def test_dropped_and_corrupted_status_packets(tmp_path):
     assert 8 <= lost <= 32 and 1 <= bad <= 19  # 20 and 10 expected; binomial 3 sigma
 
 
+def test_status_packets_are_corrupted_only_inside_their_fault_window(tmp_path):
+    window = (4.0, 8.0)  # simulated seconds
+    rig = {"status_corrupt_probability": 1.0, "status_fault_window": list(window)}
+    with rig_bench(tmp_path, rig, speedup=4.0) as (port, ph):
+        assert tick(port, ph, 1) < window[0], "the bench started too slowly for this test"
+        results = []
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (dxl.COMM_RX_CORRUPT not in results or results[-1] != dxl.COMM_SUCCESS):
+            results.append(ph.ping(port, 1)[1])
+        assert dxl.COMM_RX_CORRUPT in results and results[-1] == dxl.COMM_SUCCESS, results
+        assert tick(port, ph, 1) >= window[1]
+        assert set(results[results.index(dxl.COMM_RX_CORRUPT) : -1]) == {dxl.COMM_RX_CORRUPT}  # none got through
+
+
 # --------------------------------------------------------------------------- plate and truth, in-process
 
 
