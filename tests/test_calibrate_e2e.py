@@ -127,6 +127,8 @@ class _Tags(HTMLParser):
 
 
 def test_report_is_html_with_embedded_plots(demo):
+    """A page that needs nothing from outside, under 3 MB, with one chart per verified maneuver and residual
+    plots whose RMS is each fit's residual_rms."""
     out, _, code, _ = demo
     if code == 5:
         pytest.fail("no calibration to report")
@@ -135,3 +137,13 @@ def test_report_is_html_with_embedded_plots(demo):
     parser.feed(page)
     assert page.startswith("<!DOCTYPE html>") and "html" in parser.tags and "table" in parser.tags
     assert all(src.startswith("data:image/png;base64,") for src in parser.images)
+    assert "http" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "")  # nothing to fetch
+    assert len(page.encode()) < 3e6
+    rows = json.loads((out / "verification.json").read_text())["maneuvers"]
+    assert page.count('<figure class="maneuver">') == len(rows) >= 18
+    sensors = json.loads((out / "calibration.json").read_text())["sensors"]
+    with np.load(out / "plot_data.npz") as data:
+        for name, fit in sensors.items():
+            used = data[f"resid_used_{name}"] > 0
+            rms = np.sqrt(np.mean(data[f"resid_{name}"][used] ** 2))
+            assert rms == pytest.approx(fit["residual_rms"], rel=1e-9), name

@@ -26,7 +26,9 @@ Plan file (TOML) that users write; angles in degrees, one ``[[segments]]`` table
     poses_deg = [[0, 0, 0], [90, 30, 0], [180, 0, 90]]
 
 Named plans: ``paper`` (section III of the paper as written), ``fast`` (ours, the fewest segments that
-keep every parameter observable), ``verify`` (the paper's section IV maneuvers, twice).
+keep every parameter observable), ``fast-hold`` (``fast`` opening with a 2 min still hold at level: the
+report's Allan deviation, noise densities and bias instability), ``verify`` (the paper's section IV
+maneuvers, twice). Any plan file gets the same from a long static segment.
 """
 
 from __future__ import annotations
@@ -201,18 +203,22 @@ def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
     return Plan("paper", tuple(segs))
 
 
-def fast_plan(hold_samples: int = 100) -> Plan:
+#: FC samples of the fast-hold plan's opening hold: 2 min at the 100 Hz IMU streams
+STILL_HOLD_SAMPLES = 12000
+
+
+def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0) -> Plan:
     """Ours: 14 static poses (faces and corners of a cube, yaw spread), whole-turn rotations about each body
     axis at three rates in both directions, each ending still. The compass is fitted on the still poses
     (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is interpolated
-    between servo polls) and cost 56 s of rig time."""
+    between servo polls) and cost 56 s of rig time. ``still_hold_samples`` > 0 opens the plan with a still
+    hold at level that long, for the noise (Allan deviation) rather than the fit."""
     corner = np.rad2deg(np.arctan(1 / np.sqrt(2)))  # pitch that puts gravity on a cube diagonal
     faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
     corners = [(r, s * corner) for r in (45, 135, -135, -45) for s in (1, -1)]
     yaws = (0, 90, 180, -90)
-    segs: list[Segment] = [
-        StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)
-    ]
+    segs: list[Segment] = [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
+    segs += [StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)]
     short = 50  # enough still samples left after trimming the servos' settling and the low-pass lag
     rates = (90.0, 180.0, 120.0)
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
@@ -222,7 +228,7 @@ def fast_plan(hold_samples: int = 100) -> Plan:
             end = start if k % 2 == 1 else tuple(np.add(start, np.deg2rad(360.0) * (np.array(AXES) == axis)))
             segs += [Rotation(axis, rate, 360.0 * (-1) ** k), StaticPose(end, short)]
     segs.append(StaticPose(LEVEL, short))
-    return Plan("fast", tuple(segs))
+    return Plan("fast-hold" if still_hold_samples > 0 else "fast", tuple(segs))
 
 
 def verify_plan(hold_samples: int = 100) -> Plan:
@@ -237,7 +243,12 @@ def verify_plan(hold_samples: int = 100) -> Plan:
     return Plan("verify", tuple(segs))
 
 
-NAMED_PLANS = {"paper": paper_plan, "fast": fast_plan, "verify": verify_plan}
+NAMED_PLANS = {
+    "paper": paper_plan,
+    "fast": fast_plan,
+    "fast-hold": lambda: fast_plan(still_hold_samples=STILL_HOLD_SAMPLES),
+    "verify": verify_plan,
+}
 
 
 def resolve(name_or_path: str) -> Plan:

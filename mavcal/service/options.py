@@ -92,7 +92,11 @@ class CalibrateOptions:
         help="rig serial port (e.g. /dev/ttyUSB0) with the default rig config", surfaces=("cli",), exclusive="rig"
     )
     rig_config: Path | None = _option(help="rig config TOML (see README)", surfaces=("cli",), exclusive="rig")
-    plan: str = _option("fast", help="fast (default), paper, or a plan file", surfaces=("cli", "api", "batch"))
+    plan: str = _option(
+        "fast",
+        help="fast (default), fast-hold (fast with a 2 min still hold for the noise), paper, or a plan file",
+        surfaces=("cli", "api", "batch"),
+    )
     autopilot: str = _option(
         "auto", help="the autopilot expected on the link", choices=("auto", *AUTOPILOT_NAMES),
         surfaces=("cli", "api", "vehicle"),

@@ -418,8 +418,8 @@ class _Session:
             fit, before, after, self.flavour, before_params, projected, held, noise, self.opts.gravity
         )
         verification["convergence"] = self.convergence
-        plots = fit_plot_data(data, fit, noise)
-        plots |= maneuver_plot_data(checks["ekf_before"], checks["ekf_after"])
+        plots = fit_plot_data(data, fit, noise, self.opts.gravity)
+        plots |= maneuver_plot_data(checks)
         np.savez_compressed(self.bundle / "plot_data.npz", **plots)
         limits = self.thresholds["verify_rms_deg"], self.thresholds["verify_max_deg"]
         remains = significant_losses(projection, fit.fits)
@@ -503,5 +503,6 @@ def refit(session: Path) -> Path:
     if old is not None:
         calibration.projection, calibration.upload = old.projection, old.upload
         calibration.learned_by_firmware = old.learned_by_firmware
+        calibration.noise = old.noise  # measured on the phase, not refitted: the report reads it
     write_json(session / "calibration.json", calibration)
     return session / "calibration.json"

@@ -114,10 +114,11 @@ def verify(
     gravity: float = G0,
 ):
     """verification.json (per source and maneuver the error statistics, the level tilt per source) and the
-    checks behind it (for the report's plots). ``before_params`` are the parameters in force during the before
-    phase, ``held`` those during the after phase (None when nothing was uploaded: the vehicle is unchanged),
-    ``projected`` the parameters the upload should leave. ``ekf_predicted`` is the before phase through the
-    projected chain: what the FC should send after the upload, the prediction of service.verdict."""
+    checks behind it by source (for the report's plots; None for an autopilot that sent no ATTITUDE).
+    ``before_params`` are the parameters in force during the before phase, ``held`` those during the after
+    phase (None when nothing was uploaded: the vehicle is unchanged), ``projected`` the parameters the upload
+    should leave. ``ekf_predicted`` is the before phase through the projected chain: what the FC should send
+    after the upload, the prediction of service.verdict."""
     uploaded = held is not None
     held = held if uploaded else before_params
     if fit.rig is not None:  # the rig calibrated itself: its encoders' attitude through its own errors
@@ -152,7 +153,7 @@ def verify(
         "maneuvers": table,
         "summary": {label: {"rms_deg": s["rms_deg"], "max_deg": s["max_deg"]} for label, s in sources.items()},
     }
-    return verification, checks
+    return verification, every
 
 
 def pair_maneuvers(before: list[dict], after: list[dict]) -> list[tuple[int | None, int | None]]:

@@ -140,6 +140,9 @@ def test_named_plans_shape_and_limits():
     assert sum(isinstance(s, pl.Rotation) for s in paper.segments) == 6
     cfg = rc.RigConfig()
     assert pl.rig_time(pl.fast_plan(), cfg, 100) < pl.rig_time(pl.paper_plan(), cfg, 100)
+    hold = pl.NAMED_PLANS["fast-hold"]()  # fast, opening with the 2 min still hold the report's Allan plots need
+    assert hold.segments[0] == pl.StaticPose(pl.LEVEL, 12000) and hold.segments[1:] == fast.segments
+    assert pl.rig_time(hold, cfg, 100) == pytest.approx(pl.rig_time(fast, cfg, 100) + 120.0)
 
 
 def test_fast_plan_keeps_accel_and_gyro_models_observable():
