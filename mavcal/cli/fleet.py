@@ -49,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     history.add_argument("--manifest", type=Path, help="take the store from this manifest")
     history.add_argument("--k", type=float, default=3.0, help="flag moves beyond k combined sigma (default 3)")
     history.add_argument("--json", action="store_true", help="print history and drift as JSON")
+    history.add_argument("--plot", type=Path, metavar="FILE", help="also write a drift chart (PNG) to FILE")
     history.set_defaults(func=cmd_history)
 
     serve = sub.add_parser("serve", help="the calibration service (HTTP API with bearer token)")
@@ -273,12 +274,18 @@ def cmd_history(args: argparse.Namespace) -> int:
             raise InputError(f"no FC with uid {args.uid} in the store {store.url}")
         sessions = store.sessions(uid=args.uid)
         drift = store.drift(args.uid, args.k)
+        if args.plot is not None:
+            from mavcal.fleet.report import drift_plot
+
+            drift_plot(store.history(args.uid), drift, args.plot, f"FC {fc['uid']:#x}")
     finally:
         store.close()
     if args.json:
         print(json.dumps({"fc": fc, "sessions": sessions, "drift": [d.to_dict() for d in drift]}, indent=2))
         return 0
     console = Console()
+    if args.plot is not None:
+        console.print(f"drift chart: {args.plot}")
     table = Table(title=f"FC {fc['uid']} ({fc['autopilot'] or '?'}, {fc['board'] or '?'}), last seen {fc['last_seen']}")
     for column in ("session", "vehicle", "rig", "batch", "started", "ok", "exit", "verified", "error"):
         table.add_column(column)

@@ -8,6 +8,9 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from mavcal.errors import InputError
 from mavcal.fleet.store import Store
 from mavcal.service.records import CalibrationRecord
 
@@ -93,3 +96,49 @@ def format_cell(value: Any) -> str:
     if isinstance(value, float):
         return "nan" if math.isnan(value) else f"{value:.3g}"
     return str(value)
+
+
+#: units of each sensor's offsets b, for the drift chart
+UNITS = {"acc": "m/s²", "gyro": "rad/s", "mag": "gauss"}
+
+
+def drift_plot(history: list[dict[str, Any]], drift: list, path: Path, title: str) -> Path:
+    """A PNG drift chart of one FC: per sensor, each offset b[i] minus its first good calibration's with ±1σ
+    bars, session by session; the moves ``drift`` flags (store.DriftItem.exceeds) as large red dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    good = [s for s in history if s["ok"]]
+    sensors = sorted({name for s in good for name in (s["calibration"] or {}).get("sensors", {})})
+    if len(good) < 2 or not sensors:
+        raise InputError(f"{title}: a drift chart needs two good calibrations, the store has {len(good)}")
+    cols = min(3, len(sensors))
+    rows = math.ceil(len(sensors) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.9 * rows), squeeze=False)
+    flagged = {(d.sensor, d.element, d.to_session) for d in drift if d.exceeds}
+    for ax, sensor in zip(axes.ravel(), sensors, strict=False):
+        fits = [(s["id"], s["calibration"]["sensors"][sensor]) for s in good if sensor in s["calibration"]["sensors"]]
+        ids = [sid for sid, _ in fits]
+        first = fits[0][1]["b"]
+        for i, color in enumerate(("tab:red", "tab:blue", "tab:green")):
+            delta = [fit["b"][i] - first[i] for _, fit in fits]
+            sigma = [(fit.get("sigma_b") or [0.0] * 3)[i] for _, fit in fits]
+            x = np.arange(len(ids)) + (i - 1) * 0.04  # side by side: the three bars would hide one another
+            ax.errorbar(x, delta, yerr=sigma, color=color, marker="o", ms=3, capsize=2, label="xyz"[i])
+            moved = [k for k, sid in enumerate(ids) if (sensor, f"b[{i}]", sid) in flagged]
+            ax.plot(x[moved], [delta[k] for k in moved], "o", ms=9, mfc="none", mec="#b00000", mew=2)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xticks(range(len(ids)), [f"#{sid}" for sid in ids], fontsize=8)
+        ax.set_title(f"{sensor}: offsets b since session #{ids[0]}", fontsize=9)
+        ax.set_ylabel(UNITS.get(sensor.rstrip("0123456789"), "SI"), fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(sensors) :]:
+        ax.set_visible(False)
+    fig.suptitle(f"{title}: drift (±1σ; red circles: moves beyond the combined sigma bound)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=100)
+    plt.close(fig)
+    return path

@@ -18,6 +18,8 @@ import threading
 from html.parser import HTMLParser
 from pathlib import Path
 
+import matplotlib.image
+import numpy as np
 import pytest
 
 from mavcal.errors import UserAbort
@@ -206,6 +208,14 @@ def test_fleet_status_and_history_with_drift(tmp_path, fleet_cli):
     assert moved[0]["delta"] == pytest.approx(0.05)
     code, out, _ = fleet_cli("history", str(uid), "--store", url)
     assert code == 0 and "1 of 24 elements" in out and "b[0]" in out
+
+    code, out, err = fleet_cli("history", str(uid), "--store", url, "--plot", str(tmp_path / "drift.png"))
+    assert code == 0 and f"drift chart: {tmp_path / 'drift.png'}" in out, err
+    image = matplotlib.image.imread(tmp_path / "drift.png")
+    red = np.all(np.abs(image[..., :3] - np.array([0xB0, 0, 0]) / 255) < 0.05, axis=-1)
+    assert image.shape[1] >= 800 and red.sum() > 20  # acc0 and gyro0 side by side; acc0 b[0]'s move circled red
+    code, _, err = fleet_cli("history", "5", "--store", url, "--plot", str(tmp_path / "none.png"))
+    assert code == 2 and "needs two good calibrations, the store has 0" in err and not (tmp_path / "none.png").exists()
 
     code, _, err = fleet_cli("history", "12345", "--store", url)
     assert code == 2 and "no FC with uid 12345" in err
