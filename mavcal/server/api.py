@@ -9,6 +9,9 @@ a time (409 otherwise). Bad input gets a 4xx naming what was wrong, never echoin
 Before the app sees a request, :class:`Guard` refuses a missing or wrong token (401) and a body over
 MAX_BODY_BYTES (413, by its Content-Length or as it streams in): nothing is buffered or parsed first.
 A job's ``plan`` is a named plan or the name of a file in the station's plans folder, never a path.
+
+The dashboard (``/ui/``, static files of mavcal/server/static, no token needed to load them) is a page over
+this same API: the token is typed into it once and sent with every call.
 """
 
 from __future__ import annotations
@@ -33,9 +36,10 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, RedirectResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from fastapi.staticfiles import StaticFiles
 from pydantic import ConfigDict, Field, create_model
 
 from mavcal.conventions.jsonable import jsonable
@@ -49,6 +53,7 @@ from mavcal.service.inputs import check_options
 PARAM_FORMATS = {"param": ".param", "parm": ".parm", "params": ".params", "json": ".json"}
 MAX_BODY_BYTES = 64 * 1024  #: a job request is a few hundred bytes
 PLAN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  #: a plan file's name in the plans folder
+STATIC = Path(__file__).parent / "static"  #: the dashboard
 MAX_ID = 2**63 - 1  #: the store's integer ids (SQL BIGINT)
 BEARER = HTTPBearer(auto_error=False, description="the token printed by `mavcal serve`")
 
@@ -82,14 +87,24 @@ class Guard:
     """ASGI middleware: the token and the body size checked from the headers, before the app reads or
     parses a byte of the body; a body without Content-Length is cut off at ``max_body`` as it streams."""
 
-    def __init__(self, app: Any, token: str, max_body: int = MAX_BODY_BYTES, open_paths: tuple = ("/health",)):
-        self.app, self.token, self.max_body, self.open_paths = app, token.encode(), max_body, open_paths
+    def __init__(
+        self,
+        app: Any,
+        token: str,
+        max_body: int = MAX_BODY_BYTES,
+        open_paths: tuple = ("/health",),
+        open_prefixes: tuple = (),
+    ):
+        self.app, self.token, self.max_body = app, token.encode(), max_body
+        self.open_paths, self.open_prefixes = open_paths, open_prefixes
 
     async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         headers = {k.decode("latin-1").lower(): v for k, v in scope["headers"]}
-        if scope["path"] not in self.open_paths and not self._authorised(headers.get("authorization", b"")):
+        path = scope["path"]
+        public = path in self.open_paths or path.startswith(self.open_prefixes)
+        if not public and not self._authorised(headers.get("authorization", b"")):
             return await _reply(send, 401, "missing or wrong bearer token", [(b"www-authenticate", b"Bearer")])
         length = headers.get("content-length")
         if length is not None and (not length.isdigit() or int(length) > self.max_body):
@@ -292,7 +307,8 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.board = board
-    app.add_middleware(Guard, token=token)
+    app.add_middleware(Guard, token=token, open_paths=("/health", "/"), open_prefixes=("/ui/",))
+    app.mount("/ui", StaticFiles(directory=STATIC, html=True), name="ui")
 
     def authorised(credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]) -> None:
         given = credentials.credentials if credentials else ""
@@ -312,6 +328,10 @@ def create_app(
     @app.exception_handler(MavcalError)
     async def mavcal_error(_: Request, exc: MavcalError) -> JSONResponse:
         return JSONResponse({"detail": brief(str(exc), 500)}, status_code=400)
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> RedirectResponse:
+        return RedirectResponse("/ui/")
 
     @app.get("/health", tags=["service"])
     def health() -> dict[str, str]:
@@ -414,6 +434,14 @@ def create_app(
                 archive.write(path, path.relative_to(folder))
         headers = {"Content-Disposition": f'attachment; filename="session-{session_id}.zip"'}
         return Response(buffer.getvalue(), media_type="application/zip", headers=headers)
+
+    @api.get("/sessions/{session_id}/report", tags=["sessions"], response_class=HTMLResponse)
+    def get_report(session_id: int) -> Response:
+        """The session's report.html (self-contained)."""
+        path = _bundle(store, session_id) / "report.html"
+        if not path.is_file() or path.is_symlink():
+            raise HTTPException(404, f"session {session_id} has no report")
+        return HTMLResponse(path.read_bytes())
 
     @api.get("/sessions/{session_id}/params", tags=["sessions"], response_class=PlainTextResponse)
     def get_params(

@@ -119,6 +119,22 @@ def test_health_needs_no_token_and_everything_else_does(service):
     assert client.get("/rigs", headers=AUTH).status_code == 200
 
 
+def test_the_dashboard_loads_without_the_token_and_fetches_nothing_from_elsewhere(service):
+    client, _ = service
+    root = client.get("/", follow_redirects=False)
+    assert root.status_code == 307 and root.headers["location"] == "/ui/"
+    page = client.get("/ui/")
+    assert page.status_code == 200 and "<title>mavcal station</title>" in page.text
+    assert "Authorization: `Bearer" in client.get("/ui/app.js").text  # the page sends the token it is given
+    for name in ("", "app.js", "style.css"):
+        static = client.get(f"/ui/{name}")
+        assert static.status_code == 200, name
+        text = static.text.replace('"http://www.w3.org/2000/svg"', "")  # a namespace name, never fetched
+        assert "http:" not in text and "https:" not in text and "//" not in text.replace("// ", ""), name
+    for path in ("/uix", "/ui", "/health/x"):  # only the folder and the two open paths are open
+        assert client.get(path, follow_redirects=False).status_code == 401, path
+
+
 def test_openapi_schema_is_published_to_token_holders(service):
     client, _ = service
     schema = client.get("/openapi.json", headers=AUTH).json()
@@ -218,6 +234,11 @@ def test_a_job_runs_streams_its_progress_and_its_results_can_be_fetched(service)
     assert bundle.headers["content-type"] == "application/zip"
     names = zipfile.ZipFile(io.BytesIO(bundle.content)).namelist()
     assert sorted(names) == ["calibration.json", "params/backup-20261214T180900Z.params", "params/calibration.param"]
+    assert client.get(f"/sessions/{sid}/report", headers=AUTH).status_code == 404  # this session wrote none
+    (Path(result["bundle"]) / "report.html").write_text("<!DOCTYPE html><p>the report</p>")
+    assert client.get(f"/sessions/{sid}/report").status_code == 401
+    report = client.get(f"/sessions/{sid}/report", headers=AUTH)
+    assert report.headers["content-type"].startswith("text/html") and report.text.endswith("<p>the report</p>")
     assert [fc["uid"] for fc in client.get("/fcs", headers=AUTH).json()] == [77]
     history = client.get("/fcs/77", headers=AUTH).json()
     assert [s["id"] for s in history["sessions"]] == [sid] and history["drift"] == []
