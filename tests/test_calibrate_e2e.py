@@ -1,60 +1,22 @@
-"""`mavcal demo` end to end against the virtual bench, for each firmware flavour, checked against the bench's
-truth file (tests may read it; the client never does) and against what the vehicle holds afterwards."""
+"""`mavcal demo` end to end against the virtual bench, for each firmware flavour (the ``demo`` fixture of
+tests/conftest.py, shared with the browser test), checked against the bench's truth file (tests may read it;
+the client never does) and against what the vehicle holds afterwards."""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-import tomllib
 from html.parser import HTMLParser
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mavcal.conventions.sensor_model import Affine3
-from mavcal.mavlink_bridge import connect
 from mavcal.params import files
 from mavcal.service import journal
-from tests.simbench import bias_walk_sigma, run_bench
+from tests.simbench import bias_walk_sigma
 from tests.vehicle_params import changed_parameters
-
-FLAVOURS = ("ardupilot", "px4")
-#: the bench's clock speed-up (lower it on a loaded machine: the servo bus falls behind first)
-SPEEDUP = float(os.environ.get("MAVCAL_TEST_SPEEDUP", "5"))
-
-
-@pytest.fixture(scope="module", params=FLAVOURS)
-def demo(request, tmp_path_factory) -> tuple[Path, dict, int, dict[str, float]]:
-    """What `mavcal demo --flavour F` does (the bench as its own process, then `mavcal calibrate` on it), with
-    the bench kept running afterwards to read back what stays on the vehicle."""
-    flavour = request.param
-    tmp = tmp_path_factory.mktemp(f"demo-{flavour}")
-    truth = tmp / "truth.toml"
-    truth.write_text(
-        subprocess.run(
-            [sys.executable, "-m", "mavcal", "sim", "--write-default-truth", "--seed", "7"],
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-    )
-    out = tmp / "session"
-    field = str(tomllib.loads(truth.read_text())["earth"]["field_intensity"])
-    with run_bench(truth=truth, speedup=min(SPEEDUP, 5), flavour=flavour) as bench:
-        proc = subprocess.run(
-            [sys.executable, "-m", "mavcal", "calibrate", "--fc", bench.fc, "--rig", bench.serial]
-            + ["--out", str(out), "--json", "--field-intensity", field],
-            capture_output=True,
-            text=True,
-            timeout=900,
-        )
-        with connect(bench.fc, timeout=30) as vehicle:
-            held = vehicle.params.fetch_all()
-    assert "Traceback" not in proc.stderr, proc.stderr
-    return out, tomllib.loads(truth.read_text()), proc.returncode, held
 
 
 def test_demo_passes_with_a_complete_bundle(demo):

@@ -62,9 +62,10 @@ pre.m{margin:0;font:11px/1.3 ui-monospace,monospace}
 table.sensors td:last-child{min-width:16em}.verdict ul{margin:.2em 0 .2em 1.2em;padding:0}
 .params{display:flex;flex-wrap:wrap;gap:12px;align-items:flex-start}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(520px,1fr));gap:10px}
-figure{margin:0 0 10px}figure img{max-width:100%}figcaption{font-size:12px;color:#555}
+figure{margin:0 0 10px}figure img,figure svg{max-width:100%;height:auto}figcaption{font-size:12px;color:#555}
 .note{color:#555}.warn{color:#8a4b00}
-@media print{body{max-width:none;margin:0;font-size:11px}.grid,.first{display:block}
+@media print{body{max-width:none;margin:0;font-size:11px}.first{display:block}
+.grid{grid-template-columns:1fr 1fr}
 figure,table,.verdict{break-inside:avoid}h2{break-after:avoid}}
 """
 

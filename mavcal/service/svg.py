@@ -73,7 +73,10 @@ def panels(
     pw = (width - ncols * (left + right)) / ncols
     ph = row_h - gap
     height = top + len(grid) * row_h + bottom - gap
-    parts = [f'<svg class="{cls}" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" {FONT}>']
+    parts = [
+        f'<svg class="{cls}" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" {FONT}>'
+    ]
     x = 6
     for label, color, dash in legend:
         dashes = f' stroke-dasharray="{dash}"' if dash else ""
@@ -133,7 +136,10 @@ def bars(
     def sx(v: float) -> float:
         return left + (math.log10(v) - math.log10(lo)) / (math.log10(hi) - math.log10(lo)) * plot_w
 
-    parts = [f'<svg class="bars" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" {FONT}>']
+    parts = [
+        f'<svg class="bars" xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" {FONT}>'
+    ]
     x = left
     for label, color, _ in groups:
         parts.append(f'<rect x="{x}" y="5" width="12" height="9" fill="{color}"/>')

@@ -193,7 +193,8 @@ async function showBoard(fc) {
   if (shownBoard !== fc.uid) return; // another board was chosen meanwhile
   $("#board").hidden = false;
   $("#board-title").textContent =
-    `0x${BigInt(fc.uid).toString(16)} (${fc.autopilot || "?"}, ${fc.board || "?"}): ${history.sessions.length} sessions`;
+    `0x${BigInt(fc.uid).toString(16)} (${fc.autopilot || "?"}, ${fc.board || "?"}): ` +
+    `${history.sessions.length} session${history.sessions.length === 1 ? "" : "s"}`;
   $("#drift").replaceChildren(driftChart(full, history.drift));
   const moved = history.drift.filter((d) => d.exceeds);
   $("#drift-note").textContent = good.length < 2
@@ -301,7 +302,7 @@ function sensorDrift(sensor, rows, drift) {
 
 // -- start ----------------------------------------------------------------------------------------------------
 
-function open() {
+function openStation() {
   $("#login").hidden = true;
   $("#station").hidden = false;
   $("#forget").hidden = false;
@@ -312,10 +313,10 @@ document.addEventListener("DOMContentLoaded", () => {
   $("#login").addEventListener("submit", (event) => {
     event.preventDefault();
     sessionStorage.setItem(TOKEN_KEY, $("#token").value.trim());
-    open();
+    openStation();
   });
   $("#forget").addEventListener("click", () => { sessionStorage.removeItem(TOKEN_KEY); showLogin(""); });
   $("#start").addEventListener("submit", startJob);
-  if (sessionStorage.getItem(TOKEN_KEY)) open(); else showLogin("");
+  if (sessionStorage.getItem(TOKEN_KEY)) openStation(); else showLogin("");
   setInterval(() => { if (!$("#station").hidden) refresh(); }, REFRESH_MS);
 });
