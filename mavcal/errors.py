@@ -8,6 +8,11 @@ Exit codes (documented in README.md):
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+
 
 class MavcalError(Exception):
     """A failure we can explain to the user. ``exit_code`` tells scripts which kind it was."""
@@ -70,6 +75,21 @@ class UserAbort(MavcalError):
     """Ctrl-C: the rig was stopped safely and the vehicle restored."""
 
     exit_code = 130
+
+
+@contextlib.contextmanager
+def ctrl_c_held() -> Iterator[None]:
+    """Ignore Ctrl-C (SIGINT) while the block runs: what puts the rig or the vehicle back in a safe state (the
+    torque off, the backup back) must not be cut off half done by a second Ctrl-C. The block is bounded by its own
+    timeouts. Only the main thread has signals: elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def brief(value: object, limit: int = 60) -> str:

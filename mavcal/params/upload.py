@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from mavcal.errors import LinkError, MavcalError, ParamError, RebootRefused, UserAbort
+from mavcal.errors import LinkError, MavcalError, ParamError, RebootRefused, UserAbort, ctrl_c_held
 from mavcal.params import files
 from mavcal.params.autopilot import Autopilot, autopilot
 from mavcal.params.neutral import neutral_plan
@@ -205,7 +205,8 @@ def _restore_after_failure(
 ) -> ParamError:
     failed = f"upload failed {where}: {str(exc) or 'interrupted by the user'}"
     try:
-        restored = _put_back(vehicle, {n: current[n] for n in touched}, timeout)
+        with ctrl_c_held():
+            restored = _put_back(vehicle, {n: current[n] for n in touched}, timeout)
     except MavcalError as again:
         note("restore failed", backup)
         return ParamError(
@@ -269,16 +270,18 @@ def firmware_owned(flavour: str, params: Mapping[str, float]) -> set[str]:
 def restore(vehicle: Vehicle, backup: str | Path | Mapping[str, float], *, timeout: float = 30.0) -> list[str]:
     """Put a backup (a parameter file, or the values themselves) back: every parameter whose value
     differs now, counters excepted. Returns the names written; names the vehicle lacks are skipped.
+    Ctrl-C waits until it is done (bounded by ``timeout``): a vehicle half put back is worse than either state.
     """
     saved = backup if isinstance(backup, Mapping) else files.read(backup).values
-    current = read_all(vehicle)
-    types = dict(vehicle.params.types)
-    wanted = {
-        n: v
-        for n, v in saved.items()
-        if n in current
-        and n not in NOT_RESTORED
-        and not n.startswith(NOT_RESTORED_PREFIXES)
-        and _differs(current, types, n, v)
-    }
-    return _put_back(vehicle, wanted, timeout) if wanted else []
+    with ctrl_c_held():
+        current = read_all(vehicle)
+        types = dict(vehicle.params.types)
+        wanted = {
+            n: v
+            for n, v in saved.items()
+            if n in current
+            and n not in NOT_RESTORED
+            and not n.startswith(NOT_RESTORED_PREFIXES)
+            and _differs(current, types, n, v)
+        }
+        return _put_back(vehicle, wanted, timeout) if wanted else []

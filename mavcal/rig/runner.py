@@ -14,14 +14,12 @@ hardware error), the torque switched off and the failure re-raised as RigError /
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from mavcal.errors import HardwareError, RigError, UserAbort
+from mavcal.errors import HardwareError, RigError, UserAbort, ctrl_c_held
 from mavcal.rig import kinematics
 from mavcal.rig.config import AXES, RigConfig
 from mavcal.rig.driver import (
@@ -340,7 +338,7 @@ class Rig:
         except Exception as exc:  # noqa: BLE001 - safety must go on to the torque-off whatever failed
             what = "could not return to zero" if done else "could not stop the motion"
             done.append(f"{what} ({exc})")
-        with _sigint_deferred():
+        with ctrl_c_held():
             try:
                 self.bus.set_torque(False)
                 self._torque = False
@@ -349,16 +347,3 @@ class Rig:
                 detail = "" if str(exc) in done[-1] else f" ({exc})"
                 done.append(f"TORQUE MAY STILL BE ON: cut the servo power{detail}")
         return ", ".join(done)
-
-
-@contextlib.contextmanager
-def _sigint_deferred() -> Iterator[None]:
-    """Ignore Ctrl-C for the few milliseconds of the torque-off writes (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)

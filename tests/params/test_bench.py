@@ -194,6 +194,40 @@ def test_ctrl_c_during_the_upload_restores_and_aborts(bench, tmp_path):
     assert vehicle.params.get_many(first) == {n: current[n] for n in first}
 
 
+class _CtrlCWhileRestoring(ParamClient):
+    """The bridge's own client; once armed, the next value it sets (the restore's first) comes with a real Ctrl-C."""
+
+    armed = False
+
+    def set(self, name: str, value: float) -> float:
+        if self.armed:
+            self.armed = False
+            os.kill(os.getpid(), signal.SIGINT)
+        return super().set(name, value)
+
+
+def test_a_second_ctrl_c_while_the_backup_goes_back_waits_until_it_is_back(bench, tmp_path):
+    flavour, _, vehicle = bench
+    current = _neutralised(vehicle, tmp_path / "first")
+    params = _CtrlCWhileRestoring(vehicle.link, vehicle.target, lambda: vehicle.identity.param_encoding)
+    vehicle.params = params
+    values = CALIBRATED[flavour]
+
+    def interrupt(name: str, value: float) -> None:
+        if name == list(values)[2]:
+            params.armed = True
+            raise KeyboardInterrupt
+
+    try:
+        with pytest.raises(UserAbort, match="interrupted by the user; restored 3 parameters"):
+            upload(vehicle, values, tmp_path, on_progress=interrupt, current=current)
+    except KeyboardInterrupt:
+        pytest.fail("the second Ctrl-C cut the restore off: the vehicle was left half put back")
+    assert not params.armed  # the second Ctrl-C did come
+    first = list(values)[:3]
+    assert vehicle.params.get_many(first) == {n: current[n] for n in first}
+
+
 def test_neutralising_reboots_when_a_neutral_value_needs_it(bench, tmp_path):
     flavour, _, vehicle = bench
     name = {"ardupilot": "INS_TCAL1_ENABLE", "px4": "SENS_BOARD_ROT"}[flavour]
