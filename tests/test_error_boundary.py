@@ -18,7 +18,7 @@ from mavcal.params import files
 from mavcal.rig import config as rig_config
 from mavcal.service.bundle import read_json, write_json
 from mavcal.service.records import CalibrationRecord
-from mavcal.service.simproc import run_bench
+from mavcal.service.simproc import free_udp_port, run_bench
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -153,6 +153,18 @@ def test_the_bench_dies_with_a_sigkilled_demo(tmp_path):
         if demo.poll() is None:
             demo.kill()
             demo.wait()
+
+
+def test_a_second_ctrl_c_while_mavcal_exits_keeps_exit_130(tmp_path):
+    """Python takes about a second to wind down after a command; a Ctrl-C then used to end it by SIGINT (-2)."""
+    fc = f"udpin:127.0.0.1:{free_udp_port()}"  # nobody there: the command waits for a heartbeat
+    command = [sys.executable, "-m", "mavcal", "params", "export", str(tmp_path / "all.json"), "--fc", fc]
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    time.sleep(3.0)  # into the wait
+    proc.send_signal(signal.SIGINT)
+    assert proc.stderr.readline().strip() == "mavcal: interrupted"
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=30) == 130
 
 
 def test_an_empty_backup_is_refused_before_connecting(tmp_path, capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from mavcal import __version__
@@ -33,8 +34,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("mavcal: interrupted", file=sys.stderr)
+    except (KeyboardInterrupt, UserAbort) as exc:
+        # stopping already: another Ctrl-C while Python winds down (about a second) would make the exit a death by
+        # SIGINT instead of 130
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print(f"mavcal: {one_line(str(exc)) or 'interrupted'}", file=sys.stderr)
         return UserAbort.exit_code
     except MavcalError as exc:
         print(f"mavcal: {one_line(str(exc))}", file=sys.stderr)
