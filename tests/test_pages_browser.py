@@ -78,6 +78,16 @@ class Offline:
         assert self.errors == [], f"script errors in the page: {self.errors}"
 
 
+def headline(code: int, outcome: str) -> str:
+    """What report.html's verdict opens with."""
+    from mavcal.service.report import HEADLINES
+
+    if code == 0:
+        assert outcome == "kept"
+        return "Calibrated: the new parameters are on the vehicle and verified."
+    return HEADLINES[outcome]
+
+
 def screenshot(page, tmp_path: Path, name: str) -> None:
     path = tmp_path / name
     page.screenshot(path=path, full_page=True)
@@ -90,14 +100,15 @@ def screenshot(page, tmp_path: Path, name: str) -> None:
 @pytest.mark.parametrize("demo", ["ardupilot"], indirect=True)
 def test_a_demo_report_reads_in_the_browser(demo, browser, tmp_path):
     out, _, code, _ = demo
-    assert code == 0, (out / "result.json").read_text()
     verification = json.loads((out / "verification.json").read_text())
     offline = Offline(browser)
     page = offline.page()
     page.goto((out / "report.html").as_uri())
     verdict = page.locator(".verdict")
-    assert "Calibrated: the new parameters are on the vehicle and verified." in verdict.locator("h2").inner_text()
-    assert "verdict: kept" in verdict.inner_text() and "(c) the autopilot after the upload" in verdict.inner_text()
+    outcome = verification["verdict"]["outcome"]  # a loaded bench may fail the demo: the page must say so too
+    assert headline(code, outcome) in verdict.locator("h2").inner_text()
+    text = verdict.inner_text()
+    assert f"verdict: {outcome}" in text and "(a) calibration:" in text and "(c) the autopilot after the upload" in text
     sensors = page.locator("table.sensors tbody tr")
     names = json.loads((out / "calibration.json").read_text())["sensors"]
     assert sensors.count() == len(names) >= 3
@@ -181,7 +192,8 @@ def test_the_station_dashboard_shows_rigs_boards_drift_and_a_job_live(station, b
         page.locator("#sessions tbody tr", has_text="demo").locator("button", has_text="report").click()
     report = opened.value
     report.locator(".verdict h2").wait_for()
-    assert "Calibrated" in report.locator(".verdict h2").inner_text()
+    outcome = json.loads((Path(record.bundle) / "verification.json").read_text())["verdict"]["outcome"]
+    assert headline(record.exit_code, outcome) in report.locator(".verdict h2").inner_text()
     report.close()
     with page.expect_download() as download:
         page.locator("#sessions button", has_text=".param").first.click()

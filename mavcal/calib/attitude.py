@@ -90,6 +90,7 @@ class AttitudeCheck:
     reference: np.ndarray  #: (N, 3) rad, the encoders
     field_ned: np.ndarray | None = None  #: the compass's field in the rig's earth frame (EKF only)
     gated: dict[str, int] = field(default_factory=dict)  #: fusions that hit the innovation gate (EKF only)
+    known: np.ndarray | None = None  #: (N,) the encoders say where the plate was: the instants scored
 
     @property
     def rms_deg(self) -> float:
@@ -228,7 +229,7 @@ def score(
                 span=(int(lo), int(hi)),
             )
         )
-    return AttitudeCheck(label, tuple(maneuvers), t, est, ref, field_ned, gated or {})
+    return AttitudeCheck(label, tuple(maneuvers), t, est, ref, field_ned, gated or {}, known)
 
 
 def check_attitude(

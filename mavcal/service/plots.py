@@ -116,7 +116,9 @@ def maneuver_plot_data(checks: dict[str, AttitudeCheck | None]) -> dict:
         main, m = (after, after.maneuvers[j]) if j is not None else (before, before.maneuvers[i])
         span = slice(*m.span)
         rel = main.t[span] - main.t[span][0]
-        ref = main.reference[span]
+        ref = main.reference[span].copy()
+        if main.known is not None:
+            ref[~main.known[span]] = np.nan  # a gap in the rig log while the plate moved
         data[f"man_{k}_t"] = rel
         data[f"man_{k}_ref"] = np.rad2deg(ref)
         for label in MANEUVER_SOURCES:
@@ -131,13 +133,16 @@ def maneuver_plot_data(checks: dict[str, AttitudeCheck | None]) -> dict:
 
 def _on_reference(check: AttitudeCheck, n: int, rel: np.ndarray, ref: np.ndarray, align_heading: bool) -> np.ndarray:
     """One source's estimate over its maneuver ``n``, on the time ``rel`` of the plotted span, as the reference
-    plus the source's own wrapped error (so no angle sits a turn away from the encoders)."""
+    plus the source's own wrapped error (so no angle sits a turn away from the encoders); NaN where the
+    encoders do not say where the plate was (a gap in the rig log while it moved: not scored either)."""
     own = slice(*check.maneuvers[n].span)
     t = check.t[own] - check.t[own][0]
     err = wrap(check.estimate[own] - check.reference[own])
+    if check.known is not None:
+        err[~check.known[own]] = np.nan
     if align_heading:
         opening = np.max(np.abs(wrap(check.reference[own] - check.reference[own][0])), axis=1) < OPENING_RAD
         opening &= np.cumprod(opening).astype(bool)  # only the still time before the first move
         if opening.any():
-            err[:, 2] = wrap(err[:, 2] - np.median(err[opening, 2]))
+            err[:, 2] = wrap(err[:, 2] - np.nanmedian(err[opening, 2]))
     return ref + np.column_stack([np.interp(rel, t, e, left=np.nan, right=np.nan) for e in err.T])

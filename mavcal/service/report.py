@@ -25,7 +25,7 @@ import numpy as np
 from mavcal.errors import InputError, MavcalError
 from mavcal.service import svg
 from mavcal.service.bundle import read_table
-from mavcal.service.plots import MANEUVER_SOURCES
+from mavcal.service.plots import ALLAN_MIN_HOLD_S, MANEUVER_SOURCES
 from mavcal.service.records import CalibrationRecord
 from mavcal.service.verdict import FAILED, KEPT, MISMATCH, NOT_UPLOADED, WORSE, verdict_lines
 from mavcal.tomlfile import Table
@@ -133,8 +133,9 @@ def _matrix(values, sigmas=None, digits: int = 5) -> str:
     return f'<pre class="m">{html.escape(chr(10).join(rows))}</pre>'
 
 
-def _held(session: Path, manifest: dict, calibration: CalibrationRecord) -> tuple[dict, str] | None:
-    """The parameters the autopilot holds after the run and what they are (None without a backup)."""
+def _held(session: Path, manifest: dict, calibration: CalibrationRecord, verdict: dict) -> tuple[dict, str] | None:
+    """The parameters the autopilot holds after the run and what they are (None without a backup): the
+    projection over the backup when the upload was kept, else the backup (nothing uploaded, or put back)."""
     from mavcal.params import files
 
     name = Path(str(manifest.get("backup", ""))).name
@@ -144,16 +145,16 @@ def _held(session: Path, manifest: dict, calibration: CalibrationRecord) -> tupl
         backup = files.read(session / "params" / name).values
     except MavcalError:
         return None
-    upload = calibration.upload or {}
-    if calibration.projection and upload.get("changed") and (calibration.outcome or {}).get("exit_code") == 0:
+    if calibration.projection and verdict.get("uploaded") and verdict.get("passed"):
         return {**backup, **calibration.projection.get("values", {})}, "after the upload"
     return backup, "unchanged (its own calibration)"
 
 
-def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, remains: list[str]) -> list:
+def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, verdict: dict) -> list:
     from mavcal.params.autopilot import autopilot
 
-    held = _held(session, manifest, calibration)
+    held = _held(session, manifest, calibration, verdict)
+    remains = list(verdict.get("remains", []))
     losses = {(loss["sensor"], loss["instance"]): loss for loss in (calibration.projection or {}).get("losses", [])}
     rows = []
     for name, s in calibration.sensors.items():
@@ -299,12 +300,16 @@ def _mag_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) -> l
 
 def _allan_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) -> list[str]:
     """Allan deviation where a long still hold was recorded, with the noise density (at tau = 1 s) and the
-    bias instability (the floor / 0.664) read off it."""
+    bias instability (the floor / 0.664) read off it (curves of a bundle from before the hold was recorded with
+    them are left out: they came from 1 s poses)."""
     import matplotlib.pyplot as plt
 
     out = []
     for key in sorted(k for k in data if k.startswith("allan_tau_")):
         sensor = key[len("allan_tau_") :]
+        hold = float(data.get(f"allan_hold_s_{sensor}", 0.0))
+        if hold < ALLAN_MIN_HOLD_S:
+            continue
         tau, adev = data[key], data[f"allan_adev_{sensor}"]
         report = calibration.noise.get(sensor.rstrip("0123456789"), {})
         unit = UNITS.get(sensor.rstrip("0123456789"), "SI")
@@ -324,7 +329,6 @@ def _allan_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) ->
             f"{v:.2e}" + (" (still falling: at most)" if f == len(tau) - 1 else "")
             for v, f in zip(report.get("bias_instability", []), floors, strict=False)
         )
-        hold = float(data.get(f"allan_hold_s_{sensor}", np.nan))
         caption = (
             f"{sensor}: Allan deviation over a {hold:.0f} s still hold; noise density (x, y, z) {density} "
             f"{unit}/√Hz, bias instability {instability} {unit} (the floors, ▼)"
@@ -397,7 +401,6 @@ def build_report(session: Path) -> Path:
     maneuvers = _maneuvers(verification_path)
     data = _plot_data(session / "plot_data.npz")
     verdict = verification.get("verdict") if isinstance(verification.get("verdict"), dict) else {}
-    remains = list(verdict.get("remains", []))
     ident = manifest.get("identity") if isinstance(manifest.get("identity"), dict) else {}
     e = html.escape
     parts = [
@@ -414,7 +417,7 @@ def build_report(session: Path) -> Path:
         f'<div class="first">{_verdict_html(verification, calibration.outcome or {})}{overview}</div>',
         "<h2>Sensors</h2>",
         _table(
-            _sensor_rows(session, manifest, calibration, remains),
+            _sensor_rows(session, manifest, calibration, verdict),
             ["sensor", "fitted K (±1σ)", "fitted b (±1σ)", "residual RMS", "the autopilot holds", "what remains"],
             "sensors",
             raw=True,

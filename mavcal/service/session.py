@@ -504,5 +504,6 @@ def refit(session: Path) -> Path:
         calibration.projection, calibration.upload = old.projection, old.upload
         calibration.learned_by_firmware = old.learned_by_firmware
         calibration.noise = old.noise  # measured on the phase, not refitted: the report reads it
+        calibration.outcome = old.outcome  # how the run ended
     write_json(session / "calibration.json", calibration)
     return session / "calibration.json"

@@ -149,6 +149,21 @@ def test_a_moving_heading_reference_is_aligned_per_maneuver_when_asked():
     assert each.maneuvers[0].rms_deg < once.maneuvers[-1].rms_deg
 
 
+def test_instants_in_a_rig_log_gap_while_moving_are_marked_unknown_and_not_scored():
+    """The report's plots leave out what the statistics leave out: AttitudeCheck.known."""
+    t = np.arange(0, 20, 0.02)
+    ref = np.zeros((len(t), 3))
+    ref[(t > 5) & (t < 10), 1] = np.radians(30)
+    moving = (t > 4.5) & (t < 10.5)
+    kept = ~((t > 7.0) & (t < 7.6))  # 0.6 s without a servo sample while the plate moves
+    rig = RigLog(t[kept], ref[kept], np.zeros_like(ref[kept]), moving[kept], np.zeros(kept.sum(), int), t[kept])
+    est = ref.copy()
+    est[(t > 7.0) & (t < 7.6), 1] += np.radians(5.0)  # an error only inside the gap
+    check = score(t, est, rig)
+    assert not check.known[(t > 7.05) & (t < 7.55)].any() and check.known[(t > 11) | (t < 6.9)].all()
+    assert check.maneuvers[0].max_deg == pytest.approx(0.0, abs=1e-9)
+
+
 def test_check_needs_overlapping_sensors(run):
     truths, (acc, gyro, mag, rig) = run
     late = replace(mag, t_fc=mag.t_fc + 1000.0, t_host=mag.t_host + 1000.0)
