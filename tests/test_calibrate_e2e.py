@@ -89,8 +89,9 @@ class _Tags(HTMLParser):
 
 
 def test_report_is_html_with_embedded_plots(demo):
-    """A page that needs nothing from outside, under 3 MB, with one chart per verified maneuver and residual
-    plots whose RMS is each fit's residual_rms."""
+    """A page that needs nothing from outside, under 3 MB, with one chart per verified maneuver whose curves
+    give verification.json's RMS (within 5 %: the autopilot's heading is re-aligned on a still time found
+    slightly differently) and residual plots whose RMS is each fit's residual_rms."""
     out, _, code, _ = demo
     if code == 5:
         pytest.fail("no calibration to report")
@@ -105,6 +106,13 @@ def test_report_is_html_with_embedded_plots(demo):
     assert page.count('<figure class="maneuver">') == len(rows) >= 18
     sensors = json.loads((out / "calibration.json").read_text())["sensors"]
     with np.load(out / "plot_data.npz") as data:
+        for k, row in enumerate(rows):
+            for source in ("autopilot_before", "autopilot_after", "ekf_full_fit"):
+                error = data[f"man_{k}_{source}"] - data[f"man_{k}_ref"]
+                error = error[np.all(np.isfinite(error), axis=1)]
+                if source in row and len(error):
+                    rms = np.sqrt(np.mean(error**2))
+                    assert rms == pytest.approx(row[source]["rms_deg"], rel=0.05), (row["name"], source)
         for name, fit in sensors.items():
             used = data[f"resid_used_{name}"] > 0
             rms = np.sqrt(np.mean(data[f"resid_{name}"][used] ** 2))
