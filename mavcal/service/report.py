@@ -18,6 +18,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -128,7 +129,10 @@ def _matrix(values, sigmas=None, digits: int = 5) -> str:
     s = None if sigmas is None else np.atleast_2d(np.asarray(sigmas, float))
     rows = []
     for i, row in enumerate(v):
-        cells = [f"{x:+.{digits}f}" + ("" if s is None else f" ±{s[i][j]:.1e}") for j, x in enumerate(row)]
+        cells = [
+            f"{x:+.{digits}f}" + (f" ±{s[i][j]:.1e}" if s is not None and np.isfinite(s[i][j]) else "")
+            for j, x in enumerate(row)
+        ]
         rows.append("  ".join(cells))
     return f'<pre class="m">{html.escape(chr(10).join(rows))}</pre>'
 
@@ -145,8 +149,9 @@ def _held(session: Path, manifest: dict, calibration: CalibrationRecord, verdict
         backup = files.read(session / "params" / name).values
     except MavcalError:
         return None
-    if calibration.projection and verdict.get("uploaded") and verdict.get("passed"):
-        return {**backup, **calibration.projection.get("values", {})}, "after the upload"
+    values = _numbers((calibration.projection or {}).get("values"))
+    if values and verdict.get("uploaded") and verdict.get("passed"):
+        return {**backup, **values}, "after the upload"
     return backup, "unchanged (its own calibration)"
 
 
@@ -154,11 +159,15 @@ def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, 
     from mavcal.params.autopilot import autopilot
 
     held = _held(session, manifest, calibration, verdict)
-    remains = list(verdict.get("remains", []))
-    losses = {(loss["sensor"], loss["instance"]): loss for loss in (calibration.projection or {}).get("losses", [])}
+    remains = _strings(verdict.get("remains"))
+    losses = {
+        (loss.get("sensor"), loss.get("instance")): loss
+        for loss in _list((calibration.projection or {}).get("losses"))
+        if isinstance(loss, dict) and isinstance(loss.get("message"), str)
+    }
     rows = []
     for name, s in calibration.sensors.items():
-        sensor, inst = s.details.get("sensor", name.rstrip("0123456789")), int(s.details.get("instance", 0))
+        sensor, inst = _sensor_key(name)
         unit = UNITS.get(sensor, "SI")
         holds = "not known (no parameter backup)"
         if held is not None and calibration.autopilot:
@@ -166,7 +175,7 @@ def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, 
                 ap = autopilot(calibration.autopilot)
                 chain = ap.chain(held[0], sensor, ap.storage_instance(held[0], sensor, inst))
                 holds = f"{held[1]}:<br>K {_matrix(chain.A, digits=4)}b {_matrix(chain.c, digits=4)}"
-            except (MavcalError, KeyError, ValueError):
+            except (MavcalError, KeyError, TypeError, ValueError):
                 holds = "not readable from the backup"
         loss = losses.get((sensor, inst))
         if loss is None or loss.get("exact"):
@@ -175,7 +184,7 @@ def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, 
             left = html.escape(loss["message"])
         else:
             left = html.escape(loss["message"]) + '<br><span class="note">(within 3 sigma of the fit: noise)</span>'
-        rms = s.details.get("residual_rms")
+        rms = _numbers(s.details).get("residual_rms")
         rows.append(
             [
                 f"<b>{html.escape(name)}</b><br>{html.escape(str(s.source or ''))}",
@@ -189,14 +198,35 @@ def _sensor_rows(session: Path, manifest: dict, calibration: CalibrationRecord, 
     return rows
 
 
-def _overview_chart(maneuvers: list[dict], thresholds) -> str:
-    """Attitude error (deg RMS) per maneuver: the autopilot before and after, and mavcal's full fit."""
+def _overview_chart(maneuvers: list[dict], marker: float | None) -> str:
+    """Attitude error (deg RMS) per maneuver: the autopilot before and after, and mavcal's full fit; ``marker``:
+    the RMS threshold."""
     groups = [(STYLE[label][2], STYLE[label][0], [_rms(m.get(label)) for m in maneuvers]) for label in MANEUVER_SOURCES]
-    marker = float(thresholds[0]) if thresholds else None
     unit = "attitude error against the encoders, deg RMS (log scale)" + (
         f"; dashed: the threshold {marker:g} deg" if marker else ""
     )
     return svg.bars([m.get("name", "?") for m in maneuvers], groups, marker=marker, unit=unit)
+
+
+def _sensor_key(name: str) -> tuple[str, int | None]:
+    """calibration.json's sensor name ("acc0", "mag1") as (sensor, instance)."""
+    match = re.fullmatch(r"([a-z]+)(\d+)", name)
+    return (match[1], int(match[2])) if match else (name, None)
+
+
+def _list(value) -> list:
+    return value if isinstance(value, list) else []
+
+
+def _strings(value) -> list[str]:
+    """A list of sentences from the bundle, anything else in it left out (a damaged file is no crash)."""
+    return [v for v in _list(value) if isinstance(v, str)]
+
+
+def _threshold(verdict: dict) -> float | None:
+    """The verdict's RMS threshold (deg), None when it has none this mavcal can read."""
+    limits = _list(verdict.get("thresholds_deg"))
+    return float(limits[0]) if limits and isinstance(limits[0], int | float) and np.isfinite(limits[0]) else None
 
 
 def _rms(entry) -> float:
@@ -248,12 +278,12 @@ def _residual_plot(data: dict[str, np.ndarray], calibration: CalibrationRecord) 
         r = data[f"resid_{name}"]
         used = data.get(f"resid_used_{name}", np.ones(len(r))) > 0
         s = calibration.sensors[name]
-        unit = UNITS.get(str(s.details.get("sensor")), "SI")
+        unit = UNITS.get(_sensor_key(name)[0], "SI")
         ax.bar(np.flatnonzero(used), r[used], color="#1f77b4", width=0.8)
         ax.bar(np.flatnonzero(~used), r[~used], color="#bbbbbb", width=0.8, label="rejected")
         ax.axhline(0, color="k", lw=0.6)
         rms = float(np.sqrt(np.mean(r[used] ** 2))) if used.any() else np.nan
-        stated = s.details.get("residual_rms")
+        stated = _numbers(s.details).get("residual_rms")
         stated_text = "" if stated is None else f", calibration.json residual_rms {stated:.3g}"
         ax.set_title(f"{name} ({s.details.get('method', '?')}): RMS {rms:.3g} {unit}{stated_text}", fontsize=8.5)
         ax.tick_params(labelsize=7)
@@ -311,7 +341,8 @@ def _allan_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) ->
         if hold < ALLAN_MIN_HOLD_S:
             continue
         tau, adev = data[key], data[f"allan_adev_{sensor}"]
-        report = calibration.noise.get(sensor.rstrip("0123456789"), {})
+        report = calibration.noise.get(sensor.rstrip("0123456789")) if isinstance(calibration.noise, dict) else None
+        report = report if isinstance(report, dict) else {}
         unit = UNITS.get(sensor.rstrip("0123456789"), "SI")
         fig, ax = plt.subplots(figsize=(5.2, 3.4))
         for axis in range(3):
@@ -324,10 +355,11 @@ def _allan_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) ->
         ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
         ax.tick_params(labelsize=7)
-        density = ", ".join(f"{v:.2e}" for v in report.get("noise_density", []))
+        density = ", ".join(f"{v:.2e}" for v in _list(report.get("noise_density")) if isinstance(v, int | float))
         instability = ", ".join(
             f"{v:.2e}" + (" (still falling: at most)" if f == len(tau) - 1 else "")
-            for v, f in zip(report.get("bias_instability", []), floors, strict=False)
+            for v, f in zip(_list(report.get("bias_instability")), floors, strict=False)
+            if isinstance(v, int | float)
         )
         caption = (
             f"{sensor}: Allan deviation over a {hold:.0f} s still hold; noise density (x, y, z) {density} "
@@ -339,22 +371,32 @@ def _allan_plots(data: dict[str, np.ndarray], calibration: CalibrationRecord) ->
 
 def _param_rows(calibration: CalibrationRecord) -> tuple[list[list[str]], str]:
     """The parameters written (name, before, after) and a sentence of what happened to them."""
-    upload = calibration.upload or {}
-    changed = upload.get("changed") or {}
-    exit_code = (calibration.outcome or {}).get("exit_code")
-    rows = [[n, f"{old:.7g}", f"{new:.7g}"] for n, (old, new) in changed.items()]
-    if not changed:
-        values = (calibration.projection or {}).get("values") or {}
+    upload = calibration.upload if isinstance(calibration.upload, dict) else {}
+    changed = upload.get("changed") if isinstance(upload.get("changed"), dict) else {}
+    rows = [
+        [str(n), f"{pair[0]:.7g}", f"{pair[1]:.7g}"]
+        for n, pair in changed.items()
+        if isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, int | float) for v in pair)
+    ]
+    if not rows:
+        values = _numbers((calibration.projection or {}).get("values"))
         rows = [[n, "", f"{v:.7g}"] for n, v in values.items()]
         return rows, "Nothing was uploaded; the values the projection found:" if rows else "No parameters."
     note = "Uploaded" + (", then rebooted" if upload.get("rebooted") else "")
-    if exit_code != 0:
+    if (calibration.outcome or {}).get("exit_code") != 0:
         note += "; the run failed, so the backup was put back"
     return rows, note + "."
 
 
+def _numbers(value) -> dict[str, float]:
+    """A parameter name -> value table from the bundle, entries that are not numbers left out."""
+    if not isinstance(value, dict):
+        return {}
+    return {str(k): float(v) for k, v in value.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+
+
 def _rig_rows(rig: dict) -> list[list[str]]:
-    est, sig = rig.get("estimated_deg") or {}, rig.get("sigma_deg") or {}
+    est, sig = _numbers(rig.get("estimated_deg")), _numbers(rig.get("sigma_deg"))
     return [[n.replace("_", " "), f"{value:+.3f}", f"{sig.get(n, float('nan')):.3f}"] for n, value in est.items()]
 
 
@@ -411,7 +453,7 @@ def build_report(session: Path) -> Path:
     ]
     overview = ""
     if maneuvers:
-        chart = _overview_chart(maneuvers, verdict.get("thresholds_deg"))
+        chart = _overview_chart(maneuvers, _threshold(verdict))
         overview = f'<figure class="overview"><h2>Attitude error per maneuver, before and after</h2>{chart}</figure>'
     parts += [
         f'<div class="first">{_verdict_html(verification, calibration.outcome or {})}{overview}</div>',
@@ -423,12 +465,9 @@ def build_report(session: Path) -> Path:
             raw=True,
         ),
     ]
-    if maneuvers:
-        parts += [
-            '<h2>Each maneuver (paper Fig. 3)</h2><div class="grid">',
-            *_maneuver_plots(data, [m["name"] for m in maneuvers]),
-            "</div>",
-        ]
+    charts = _maneuver_plots(data, [m["name"] for m in maneuvers])
+    if charts:
+        parts += ['<h2>Each maneuver (paper Fig. 3)</h2><div class="grid">', *charts, "</div>"]
     residuals = _residual_plot(data, calibration)
     if residuals:
         parts += ["<h2>Fit residuals</h2>", _figure(residuals, "per pose, as the fits count them", "residuals")]
@@ -450,17 +489,19 @@ def build_report(session: Path) -> Path:
     header = ["parameter", "before", "after"]
     columns = [_table(rows[k : k + PARAM_ROWS], header) for k in range(0, len(rows), PARAM_ROWS)]
     parts += [f"<h2>Parameters</h2><p>{e(note)}</p>", '<div class="params">', *columns, "</div>"]
-    if calibration.rig:
+    if isinstance(calibration.rig, dict) and calibration.rig:
         rig = calibration.rig
+        chi2 = _numbers(rig).get("chi2_red", float("nan"))
         parts += [
             "<h2>The rig's own errors (estimated from the accelerometer's poses)</h2>",
             _table(_rig_rows(rig), ["error", "estimate (deg)", "1σ (deg)"], "rig"),
             f'<p class="note">{e(str(rig.get("model", "")))}. Not observable: {e(str(rig.get("unobservable", "")))}'
-            f"; reduced chi-square {float(rig.get('chi2_red', float('nan'))):.2f} over {rig.get('n_poses', '?')} "
+            f"; reduced chi-square {chi2:.2f} over {e(str(rig.get('n_poses', '?')))} "
             "poses.</p>",
         ]
     if calibration.warnings:
-        parts += ["<h2>Warnings</h2><ul>", *(f'<li class="warn">{e(w)}</li>' for w in calibration.warnings), "</ul>"]
+        items = (f'<li class="warn">{e(str(w))}</li>' for w in calibration.warnings)
+        parts += ["<h2>Warnings</h2><ul>", *items, "</ul>"]
     title = f"mavcal report {e(str(ident.get('uid', '')))}"
     page = (
         f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'

@@ -129,6 +129,7 @@ def bars(
     finite = [v for _, _, vs in groups for v in vs if v is not None and math.isfinite(v) and v > 0]
     lo = 10 ** math.floor(math.log10(min(finite + [marker or 1.0]))) if finite else 0.01
     hi = 10 ** math.ceil(math.log10(max(finite + [marker or 1.0]))) if finite else 10.0
+    hi = max(hi, lo * 10)  # at least a decade, also when every value is one power of ten
     width, left, top, row = 640, 116, 24, 6 + 6 * len(groups)
     plot_w = width - left - 20
     height = top + row * len(names) + 34
