@@ -98,6 +98,7 @@ def screenshot(page, tmp_path: Path, name: str) -> None:
 
 
 @pytest.mark.parametrize("demo", ["ardupilot"], indirect=True)
+@pytest.mark.timeout(600)  # the first test of the session to ask for the demo runs its calibration
 def test_a_demo_report_reads_in_the_browser(demo, browser, tmp_path):
     out, _, code, _ = demo
     verification = json.loads((out / "verification.json").read_text())
