@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,6 +135,37 @@ class Recorder:
         link = vehicle.link
         link.send(link.mav.request_data_stream_encode(*vehicle.target, stream, max(1, round(hz)), 1))
         return f"{first} -> sent", "REQUEST_DATA_STREAM"
+
+    def catch_up(self, quiet_s: float = 10.0, most_s: float = 180.0) -> float:
+        """Wait until the samples the FC took before now have arrived; return the FC seconds still missing.
+
+        On a host short of CPU a stream backs up and is seconds behind when the rig stops. The FC's time now is
+        asked (SYSTEM_TIME, asked again if lost); the wait goes on while samples keep coming, however long the
+        backlog, and ends after ``quiet_s`` without a new one or ``most_s`` in all (inf: the vehicle went silent).
+        """
+        store, start = self._store, time.monotonic()
+        target = None
+        while target is None:
+            before = store.latest_fc
+            target = self._vehicle.boot_time(wait=min(quiet_s, 2.0))
+            silent = store.latest_fc == before and time.monotonic() - start >= quiet_s
+            if target is None and (silent or time.monotonic() - start > most_s):
+                return math.inf
+        seen, progress = store.latest_fc, time.monotonic()
+        while store.latest_fc < target - self.catch_up_slack:
+            now = time.monotonic()
+            if store.latest_fc > seen:
+                seen, progress = store.latest_fc, now
+            elif now - progress > quiet_s or now - start > most_s:
+                break
+            time.sleep(0.02)
+        return max(0.0, target - store.latest_fc)
+
+    @property
+    def catch_up_slack(self) -> float:
+        """FC seconds by which the newest sample may precede the FC's time and still be the last one sent."""
+        imu_rates = [hz for name, hz in self.rates.items() if name in IMU_MESSAGES]
+        return max(0.1, 2.0 / min(imu_rates, default=10.0))
 
     def rate_report(self) -> list[StreamStatus]:
         """Each requested stream: what the vehicle answered and the rate achieved so far."""

@@ -7,6 +7,7 @@ and 1 mG (ardupilot_observed.md), which each Series states as its ``quantum``.
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -98,6 +99,7 @@ class SampleStore:
         self.link_lost = 0  #: packets missing from the vehicle's sequence numbers
         self.duplicates = 0  #: packets received twice in a row (dropped)
         self.received: dict[str, int] = {}
+        self.latest_fc = -math.inf  #: the newest FC stamp of any IMU sample since the last reboot
         #: (t_host, name, value) of every REAL32 PARAM_VALUE: what the firmware changed while recording
         self.param_values: list[tuple[float, str, float]] = []
 
@@ -111,6 +113,7 @@ class SampleStore:
         if decoded is not None:
             instance, t_fc, values, valid = decoded
             key = (mtype, instance)
+            self.latest_fc = max(self.latest_fc, t_fc)
             with self._lock:
                 if key not in self._imu:
                     self._imu[key] = _Table(12)
@@ -148,8 +151,9 @@ class SampleStore:
         return True
 
     def restart_sequence(self) -> None:
-        """After a reboot the vehicle numbers its packets afresh: that is no loss."""
+        """After a reboot the vehicle numbers its packets afresh (that is no loss) and its clock starts at 0."""
         self._seq.clear()
+        self.latest_fc = -math.inf
 
     # -- queries -------------------------------------------------------------------------
     def sources(self, sensor: str, instance: int) -> list[str]:

@@ -269,7 +269,7 @@ class Vehicle:
         """
         link = self.link
         period = self._heartbeat_period()
-        boot_before = self._boot_time(wait=max(1.0, 3 * period))
+        boot_before = self.boot_time(wait=max(1.0, 3 * period))
         with link.subscribe("COMMAND_ACK") as acks:
             link.send(link.mav.command_long_encode(*self.target, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, *[0] * 6))
             self._wait_for_reboot(acks, timeout, period, boot_before)
@@ -298,21 +298,14 @@ class Vehicle:
                 seen = self.heartbeats
                 if went_quiet:
                     break
-                booted = self._boot_time(wait=min(1.0, period))
+                booted = self.boot_time(wait=min(1.0, period))
                 if boot_before is not None and booted is not None and booted < boot_before:
                     break
         else:
             state = "did not come back" if went_quiet else "never showed that it rebooted"
             raise LinkError(f"{link.endpoint.text}: the autopilot {state} within {timeout:g} s of the reboot command")
 
-    def catch_up(self, timeout: float = 15.0) -> bool:
-        """Wait until everything the FC sent before now has been received: one request answered behind it.
-
-        A stream that backs up on a host short of CPU (SITL over TCP, which keeps order) is still seconds
-        behind when the rig stops; the answer to a request sent now comes after all of it."""
-        return self._boot_time(wait=timeout) is not None
-
-    def _boot_time(self, wait: float) -> float | None:
+    def boot_time(self, wait: float) -> float | None:
         """The FC's time since boot (s) from a requested SYSTEM_TIME, or None if none came."""
         link = self.link
         with link.subscribe("SYSTEM_TIME") as q:

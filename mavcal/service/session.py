@@ -15,6 +15,7 @@ restored from the backup if any had changed.
 from __future__ import annotations
 
 import datetime as dt
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -252,12 +253,23 @@ class _Session:
                 return rec.count("acc", 0)
 
             log = rig.run(plan, fc_samples=fc_samples, on_progress=on_progress)
-            vehicle.catch_up()  # the FC's samples of the plan's last seconds may still be on their way
+            self._catch_up(rec)
             self.shortfalls[name] = [str(s) for s in rec.rate_report() if not s.ok]
         finally:
             rec.stop()
         save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
         return load_phase(self.bundle, name, self.sources, self.result.identity.get("sysid"))
+
+    def _catch_up(self, rec) -> None:
+        """The FC's samples of the plan's last seconds may still be on their way: the phase needs all of them."""
+        missing = rec.catch_up()
+        if missing == math.inf:
+            raise LinkError(f"the FC on {self.opts.fc} went silent at the plan's end (no sample, no SYSTEM_TIME)")
+        if missing > rec.catch_up_slack:
+            raise LinkError(
+                f"the FC's samples of the plan's last {missing:.1f} s did not arrive: its stream fell behind and "
+                "stopped catching up (a host short of CPU, or a link too slow for the requested rates)"
+            )
 
     def _read_in_force(self, vehicle, phase: str) -> None:
         """The parameters in force for a phase: the backup (and the upload), with the values the firmware

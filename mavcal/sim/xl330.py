@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 from mavcal.sim.dxl_protocol import ErrorCode
@@ -42,6 +43,7 @@ NO_LOAD_RPM = 103.0  #: XL330-M288-T at 5.0 V
 BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000}
 
 OVERLOAD = 0x20  #: Hardware Error Status bit 5
+PAST_MOTIONS = 256  #: replaced motions kept for late questions about the past (a plan's last minutes)
 
 MODE_CURRENT, MODE_VELOCITY, MODE_POSITION, MODE_EXTENDED, MODE_CURRENT_POSITION, MODE_PWM = 0, 1, 3, 4, 5, 16
 _POSITION_MODES = (MODE_POSITION, MODE_EXTENDED, MODE_CURRENT_POSITION)
@@ -280,6 +282,8 @@ class XL330:
         encoder = self._encoder_of(self.physics.initial_steps)
         self._motion = Motion.hold(t, encoder)
         self._play = (t, self.physics.initial_steps)  # (time, horn angle) at the start of the motion
+        #: the motions replaced since, with their plays, oldest first: see :meth:`horn`
+        self._past: deque[tuple[tuple[float, float], Motion]] = deque(maxlen=PAST_MOTIONS)
         self._store(ITEMS["goal_position"], round(encoder))
 
     # -- registers
@@ -326,13 +330,14 @@ class XL330:
         return shaft, gain
 
     def _horn_at(self, t: float) -> tuple[float, float]:
-        enc, vel = self._motion.at(t)
+        play, motion = self._in_force(t)
+        enc, vel = motion.at(t)
         shaft, gain = self._shaft_of(enc)
         half = self.physics.backlash_steps / 2
         if half == 0.0:
             return shaft, vel * gain
-        t_anchor, horn = self._play
-        for seg in self._motion.segments:  # the shaft is monotonic within a segment: clamp at its ends
+        t_anchor, horn = play
+        for seg in motion.segments:  # the shaft is monotonic within a segment: clamp at its ends
             if seg.end >= t:
                 break
             if seg.end > t_anchor:
@@ -349,14 +354,30 @@ class XL330:
             return self._motion
 
     def horn(self, t: float) -> tuple[float, float]:
-        """True horn angle (steps, continuous) and rate (steps/s): what the next ring really does."""
+        """True horn angle (steps, continuous) and rate (steps/s): what the next ring really does.
+
+        ``t`` may lie before the latest goal: the FC's loop computes its samples in batches, and on a starved
+        host a batch can cover a whole move whose return goal the bus has already taken (it saw the plate
+        jump to the end pose, while the encoders reported the move)."""
         with self._lock:
             self._apply_faults(t)
             return self._horn_at(t)
 
+    def _in_force(self, t: float) -> tuple[tuple[float, float], Motion]:
+        """The play anchor and motion that drove the horn at ``t``."""
+        if t >= self._play[0] or not self._past:
+            return self._play, self._motion
+        for play, motion in reversed(self._past):
+            if t >= play[0]:
+                return play, motion
+        return self._past[0]
+
     def _replace_motion(self, t: float, motion: Motion) -> None:
-        self._play = (t, self._horn_at(t)[0])
-        self._motion = motion
+        play = (t, self._horn_at(t)[0])
+        while self._play[0] > t and self._past:  # an overload found late: the goals after it never happened
+            self._play, self._motion = self._past.pop()
+        self._past.append((self._play, self._motion))
+        self._play, self._motion = play, motion
 
     def _hold_here(self, t: float) -> None:
         self._replace_motion(t, Motion.hold(t, self._motion.at(t)[0]))
@@ -367,8 +388,9 @@ class XL330:
         turns = math.floor(enc / STEPS_PER_REV)
         if turns:
             shift = turns * STEPS_PER_REV
-            self._play = (t, self._horn_at(t)[0] - shift)
-            self._motion = Motion.hold(t, enc - shift)
+            horn = self._horn_at(t)[0] - shift
+            self._replace_motion(t, Motion.hold(t, enc - shift))
+            self._play = (t, horn)
 
     def _apply_faults(self, t: float) -> None:
         at = self.physics.overload_at

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -162,6 +163,28 @@ def test_backlash_makes_the_horn_lag_on_reversal():
     horn, rate = servo.horn(5.2)
     assert rate < 0 and horn == pytest.approx(servo._shaft_of(servo._motion.at(5.2)[0])[0] + play / 2)
     assert servo.horn(10.0)[0] == pytest.approx(2048 + play / 2)
+
+
+def servo_after(goals: list[tuple[float, int]], play: float) -> XL330:
+    servo = XL330(1, ServoPhysics(backlash_steps=play))
+    servo.write(64, b"\x01", 0.0)
+    servo.write(112, u32(40), 0.0)  # 9 rpm: a 100-step move takes about 0.2 s
+    for t_goal, goal in goals:
+        servo.write(116, u32(goal), t_goal)
+    return servo
+
+
+def test_the_horn_at_a_past_time_follows_the_goals_in_force_then():
+    """The FC's loop asks for a batch of past times at once; on a starved bench the bus may already have taken
+    the next goals (a move out and back): the horn must still give the move, not jump to its end."""
+    goals = [(0.0, 2148), (0.1, 2048), (0.7, 2400)]  # out, back before it arrived, out again
+    late = servo_after(goals, play=2.0)  # asked after all three goals
+    for i, (t_goal, _) in enumerate(goals):
+        asked_live = servo_after(goals[: i + 1], play=2.0)  # asked as the plate goes
+        end = goals[i + 1][0] if i + 1 < len(goals) else 2.0
+        for t in np.arange(t_goal, end, 0.01):
+            assert late.horn(t) == asked_live.horn(t)
+    assert 2048 < late.horn(0.09)[0] < 2148  # on its way out, not at the 2048 it was sent back to
 
 
 def test_encoder_nonlinearity_moves_the_true_shaft():
