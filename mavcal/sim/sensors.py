@@ -52,9 +52,7 @@ class PlateSampler:
             for row, t in enumerate(ts.tolist()):
                 horn, horn_rate = servo.horn(t)
                 angles[row, i] = self.plate.joint_angle(joint, horn)
-                # a batch looks up to one host tick into the past; a goal written meanwhile has
-                # replaced the servo's motion, whose first segment reports its speed before it starts
-                rates[row, i] = k * horn_rate if t >= motion.start else 0.0
+                rates[row, i] = k * horn_rate  # the servo answers for the past with the goals in force then
         if not rates.any() and (angles == angles[0]).all():  # standing still: one pose for the batch
             key = tuple(angles[0])
             if self._still is None or self._still[0] != key:
