@@ -23,6 +23,8 @@ from mavcal.sim.truth import DEFAULT_SEED, Truth
 #: host seconds between firmware batches (incoming MAVLink wakes it earlier): few wake-ups, since each
 #: batch has a fixed cost; at speed-up 1 a batch is 10 ms of firmware time (4 samples at 400 Hz)
 HOST_TICK = 0.01
+#: simulated s the servos may run past the autopilot loop before the bench's time stands still (SimClock)
+MAX_LEAD_S = 0.25
 
 
 def load_truth(path: str | None, seed: int | None) -> Truth:
@@ -83,7 +85,7 @@ def run(
     noise_seed = seed if seed is not None else truth.seed if truth.seed is not None else DEFAULT_SEED
     rng = np.random.default_rng(noise_seed)  # noise and link faults are reproducible too
     rig_truth = RigTruth.from_dict(truth.rig)  # InputError naming the key
-    clock = SimClock(speedup)
+    clock = SimClock(speedup, max_lead=MAX_LEAD_S)
     link = UdpLink(mavlink, truth.link, rng)
     rig = RigEmulator(clock, rig_truth, serial_link)
     autopilot = Autopilot(truth, FLAVOURS[flavour](truth, state), rig, link, rng)
@@ -100,10 +102,11 @@ def run(
             if parent.gone():
                 print("mavcal sim: the process that started it is gone", file=sys.stderr)
                 break
-            autopilot.step(clock.now())
+            autopilot.step(clock.tick())
             link.wait(HOST_TICK)
     finally:
         rig.stop()
         link.close()
-    print("mavcal sim: stopped", file=sys.stderr)
+    starved = f" (the host was short of CPU: the bench stood still for {clock.dropped:.1f} s)" if clock.dropped else ""
+    print(f"mavcal sim: stopped{starved}", file=sys.stderr)
     return 0
