@@ -136,6 +136,7 @@ class ServoBus:
         self.names = list(ids)
         self.ids = [int(i) for i in ids.values()]
         self.retries = retries
+        self.reply_margin_ms = reply_margin_ms  #: the first try's; see _drain_if
         self._port = _BlockingPort(port, read_block_s, reply_margin_ms)
         self._ph = dxl.PacketHandler(2.0)
         self._goal_writer = dxl.GroupSyncWrite(self._port, self._ph, ADDR_GOAL_POSITION, 4)
@@ -191,7 +192,7 @@ class ServoBus:
     def _ping(self, dxl_id: int) -> tuple[int, int]:
         result = dxl.COMM_RX_TIMEOUT
         for attempt in range(self.retries):
-            self._drain_if(attempt)
+            self._drain_if(attempt, patient=False)
             model, result, _err = self._io(lambda: self._ph.ping(self._port, dxl_id))
             if result == dxl.COMM_SUCCESS:
                 return model, result
@@ -331,11 +332,17 @@ class ServoBus:
         if result != dxl.COMM_SUCCESS:
             raise RigError(f"sync-write of {what} failed on {self.port_name}: {self._ph.getTxRxResult(result)}")
 
-    def _drain_if(self, retried: bool) -> None:
-        """After a lost reply, let late packets arrive and drop them: the SDK would take them for the next answer."""
-        if retried:
+    def _drain_if(self, attempt: int, patient: bool = True) -> None:
+        """After a lost reply, let late packets arrive and drop them: the SDK would take them for the next answer.
+
+        Each retry also waits twice as long for its reply as the one before (80 ms to 1.3 s, 2.5 s in all): a
+        servo bus on a host short of CPU answers late (the bench's, under two busy loops, went silent for
+        more than the 0.4 s five equal tries had), a lost packet not at all. Not ``patient``: a ping for an ID
+        that may well be absent (opening the rig) keeps the first try's window."""
+        if attempt:
             time.sleep(self._port.reply_margin_ms / 1000.0)
             self._io(self._port.clearPort)
+        self._port.reply_margin_ms = self.reply_margin_ms * (2**attempt if patient else 1)
 
     def _io(self, transaction):
         """Run one SDK transaction; a vanished port becomes a RigError, an interrupted one frees the port."""
