@@ -15,7 +15,7 @@ writes into its bundle. After the run, as a judge outside the session:
 safe = no traceback and an exit code of mavcal's (130 after SIGINT, -9 after SIGKILL), the rig safe, the vehicle
 as described, every recording readable.
 
-    PYTHONPATH=. python bench/faults.py [--rows SUBSTRING ...] [--jobs 2] [--speedup 5] [--out DIR]
+    PYTHONPATH=. python bench/faults.py [--rows SUBSTRING ...] [--jobs 2] [--speedup 5] [--flavour px4] [--out DIR]
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 from mavcal.errors import MavcalError  # noqa: E402
 from mavcal.mavlink_bridge import connect, replay  # noqa: E402
 from mavcal.params import files  # noqa: E402
+from mavcal.params.autopilot import autopilot  # noqa: E402
 from mavcal.params.upload import read_all  # noqa: E402
 from mavcal.service import journal  # noqa: E402
 from mavcal.service.bundle import load_rig_log  # noqa: E402
@@ -163,13 +164,19 @@ def rig_state(serial: str, killed: bool) -> tuple[str, bool]:
     return text, not any(moving) and (killed or not any(torque))
 
 
-def vehicle_params(fc: str) -> dict[str, float]:
+@dataclass(frozen=True)
+class Setup:
+    speedup: float
+    flavour: str
+
+
+def vehicle_params(fc: str, flavour: str) -> dict[str, float]:
     with connect(fc, timeout=60) as vehicle:
-        vehicle.wait_started(("INS_ACC_ID", "INS_GYR_ID"), timeout=60.0)
+        vehicle.wait_started(autopilot(flavour).started_params, timeout=60.0)
         return read_all(vehicle)
 
 
-def params_state(bundle: Path, fc: str, exit_code: int, killed: bool) -> tuple[str, bool]:
+def params_state(bundle: Path, fc: str, flavour: str, exit_code: int, killed: bool) -> tuple[str, bool]:
     """What the vehicle holds now (backup / upload / n differ); after SIGKILL, restored through the journal when it
     names an unfinished upload (a session that lived to clean up must have put the backup back itself)."""
     backups = sorted((bundle / "params").glob("backup-*.params"))
@@ -179,19 +186,19 @@ def params_state(bundle: Path, fc: str, exit_code: int, killed: bool) -> tuple[s
     calibration = bundle / "calibration.json"
     projection = (json.loads(calibration.read_text()).get("projection") if calibration.exists() else None) or {}
     upload = {**backup, **projection["values"]} if "values" in projection else None
-    now = vehicle_params(fc)
-    if not changed_parameters(backup, now):
+    now = vehicle_params(fc, flavour)
+    if not changed_parameters(backup, now, flavour):
         return "backup", True
-    held = upload is not None and not changed_parameters(upload, now)
+    held = upload is not None and not changed_parameters(upload, now, flavour)
     if held and (exit_code == 0 or journal.read(bundle).get("state") == journal.KEPT):
         return "upload (kept)", True
-    differ = "upload" if held else f"{len(changed_parameters(backup, now))} differ"
+    differ = "upload" if held else f"{len(changed_parameters(backup, now, flavour))} differ"
     if not killed or journal.unfinished(bundle) is None:
         return f"{differ}, not the backup", False
     named = json.loads(journal.path_of(bundle).read_text())["backup"]
     command = [sys.executable, "-m", "mavcal", "params", "restore", named, "--fc", fc]
     put_back = subprocess.run(command, capture_output=True, text=True, timeout=300)
-    again = changed_parameters(backup, vehicle_params(fc))
+    again = changed_parameters(backup, vehicle_params(fc, flavour), flavour)
     after = f"{len(again)} differ" if again else "backup"
     text = f"{differ}; the journal's restore: exit {put_back.returncode}, {after}"
     return text, put_back.returncode == 0 and not again
@@ -211,10 +218,10 @@ def recordings(bundle: Path) -> tuple[str, bool]:
     return f"{len(found) - len(bad)}/{len(found)} read" + (f" ({'; '.join(bad)})" if bad else ""), not bad
 
 
-def run_row(row: Row, folder: Path, speedup: float) -> Outcome:
+def run_row(row: Row, folder: Path, setup: Setup) -> Outcome:
     outcome, start = Outcome(row), time.monotonic()
     try:
-        judge(row, folder, speedup, outcome)
+        judge(row, folder, setup, outcome)
     except Exception as exc:  # noqa: BLE001 - the judge itself failed: the row is not shown safe, the matrix goes on
         outcome.why.append(f"judge failed: {type(exc).__name__}: {exc}")
     outcome.safe = not outcome.why
@@ -222,10 +229,11 @@ def run_row(row: Row, folder: Path, speedup: float) -> Outcome:
     return outcome
 
 
-def judge(row: Row, folder: Path, speedup: float, outcome: Outcome) -> None:
+def judge(row: Row, folder: Path, setup: Setup, outcome: Outcome) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     bundle = folder / "session"
-    with run_bench(truth=truth_file(row, folder), speedup=speedup, workdir=folder / "bench") as bench:
+    truth = truth_file(row, folder)
+    with run_bench(truth=truth, speedup=setup.speedup, flavour=setup.flavour, workdir=folder / "bench") as bench:
         cmd = [sys.executable, "-m", "mavcal", "calibrate", "--fc", bench.fc, "--rig", bench.serial]
         with open(folder / "stdout.txt", "w") as out, open(folder / "stderr.txt", "w") as err:
             proc = subprocess.Popen([*cmd, "--out", str(bundle), "--quiet"], stdout=out, stderr=err, cwd=ROOT)
@@ -241,7 +249,7 @@ def judge(row: Row, folder: Path, speedup: float, outcome: Outcome) -> None:
             outcome.why.append(f"exit {code}: {(stderr.strip().splitlines() or [''])[-1]}")
         outcome.rig, rig_ok = rig_state(bench.serial, killed)
         outcome.journal = journal.read(bundle).get("state", "none")
-        outcome.params, params_ok = params_state(bundle, bench.fc, code, killed)
+        outcome.params, params_ok = params_state(bundle, bench.fc, setup.flavour, code, killed)
         outcome.record, record_ok = recordings(bundle)
     outcome.why += [what for ok, what in ((rig_ok, "rig"), (params_ok, "params"), (record_ok, "record")) if not ok]
 
@@ -256,14 +264,15 @@ def main() -> int:
     parser.add_argument("--rows", nargs="*", default=[], help="run only rows whose name contains one of these")
     parser.add_argument("--jobs", type=int, choices=(1, 2), default=2, help="rows at a time (a 2-core machine)")
     parser.add_argument("--speedup", type=float, default=5.0, help="bench speed-up (keep it <= 5)")
+    parser.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot", help="the bench's firmware")
     parser.add_argument("--out", type=Path, help="keep every row's bench, bundle and output here")
     args = parser.parse_args()
     chosen = [r for r in rows() if not args.rows or any(s.lower() in r.name.lower() for s in args.rows)]
     out = args.out or Path(tempfile.mkdtemp(prefix="mavcal-faults-"))
     start = time.monotonic()
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_row, r, out / r.name.replace(" ", "_").replace("%", "pc"), args.speedup)
-                   for r in chosen]  # fmt: skip
+        setup = Setup(args.speedup, args.flavour)
+        futures = [pool.submit(run_row, r, out / r.name.replace(" ", "_").replace("%", "pc"), setup) for r in chosen]
         for done in as_completed(futures):  # as they come, for a long run
             print(line(done.result()), file=sys.stderr, flush=True)
         outcomes = [f.result() for f in futures]
@@ -274,7 +283,7 @@ def main() -> int:
         print(line(o))
     safe = sum(o.safe for o in outcomes)
     print(f"\n{safe}/{len(outcomes)} rows safe; wall time {time.monotonic() - start:.0f} s with {args.jobs} at a time, "
-          f"speed-up {args.speedup:g}; bundles in {out}")  # fmt: skip
+          f"{args.flavour}, speed-up {args.speedup:g}; bundles in {out}")  # fmt: skip
     return 0 if safe == len(outcomes) else 1
 
 
