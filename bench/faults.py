@@ -65,25 +65,30 @@ PHASES: dict[str, tuple[Callable[[Path], bool], float]] = {
 }
 
 
+#: phase -> what the bundle shows afterwards of a session that got there (a truth fault fires only if it did)
+GOT_THERE = {"calibration": lambda b: (b / "calibration.tlog").exists(), "upload": lambda b: bool(journal.read(b))}
+
+
 @dataclass(frozen=True)
 class Row:
     name: str
     truth: dict = field(default_factory=dict)  #: {table: {key: value}} merged into the default truth
     signal: str = ""  #: "", "sigint", "sigint2", "sigkill"
-    phase: str = ""
+    phase: str = ""  #: where the signal is sent, or (GOT_THERE) where the truth's fault fires
 
 
 def rows() -> list[Row]:
     out = [
         Row("link loss 5 %", {"link": {"loss": 0.05}}),
         Row("link loss 20 %", {"link": {"loss": 0.20}}),
-        Row("outage 2 s mid-plan", {"link": {"outage": [MID_PLAN, MID_PLAN + 2]}}),
-        Row("outage 10 s mid-plan", {"link": {"outage": [MID_PLAN, MID_PLAN + 10]}}),
-        Row("FC reset mid-upload", {"fc": {"reset_at_param_set": 5}}),
-        Row("servo overload mid-plan", {"rig.pitch": {"overload_at_s": MID_PLAN}}),
+        Row("outage 2 s mid-plan", {"link": {"outage": [MID_PLAN, MID_PLAN + 2]}}, phase="calibration"),
+        Row("outage 10 s mid-plan", {"link": {"outage": [MID_PLAN, MID_PLAN + 10]}}, phase="calibration"),
+        Row("FC reset mid-upload", {"fc": {"reset_at_param_set": 5}}, phase="upload"),
+        Row("servo overload mid-plan", {"rig.pitch": {"overload_at_s": MID_PLAN}}, phase="calibration"),
         Row(
             "corrupt status mid-plan",
             {"rig": {"status_corrupt_probability": 0.3, "status_fault_window": [MID_PLAN, MID_PLAN + 30]}},
+            phase="calibration",
         ),
     ]
     for kind, label in (("sigint", "SIGINT"), ("sigint2", "SIGINT x2"), ("sigkill", "SIGKILL")):
@@ -239,6 +244,7 @@ def judge(row: Row, folder: Path, setup: Setup, outcome: Outcome) -> None:
             proc = subprocess.Popen([*cmd, "--out", str(bundle), "--quiet"], stdout=out, stderr=err, cwd=ROOT)
             signalled = send_signals(proc, row, bundle) if row.signal else True
             code = proc.wait(timeout=1200)
+        signalled = signalled and (bool(row.signal) or not row.phase or GOT_THERE[row.phase](bundle))
         stderr = (folder / "stderr.txt").read_text(errors="replace")
         killed = row.signal == "sigkill"
         expected = {SIGKILL_CODE} if killed else {SIGINT_CODE} if row.signal else MAVCAL_CODES
