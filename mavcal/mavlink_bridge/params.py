@@ -178,12 +178,13 @@ class ParamClient(ParamInterface):
 
     def fetch_all(self, *, timeout: float = 60.0) -> dict[str, float]:
         """Every parameter: PARAM_REQUEST_LIST (repeated up to 4 times if nothing comes back within
-        5 s, as QGroundControl), then the indices still missing, ten at a time, by PARAM_REQUEST_READ."""
+        5 s, as QGroundControl), then the indices still missing, ten at a time, by PARAM_REQUEST_READ, until
+        ``attempts`` such rounds in a row brought nothing new (a link that loses many answers still brings some)."""
         link, (sysid, compid) = self._link, self._target
         by_index: dict[int, str] = {}
         count: int | None = None
         list_requests = 0
-        tries: dict[int, int] = {}
+        fruitless = 0  #: re-request rounds since the last new index
         deadline = time.monotonic() + timeout
         with link.subscribe("PARAM_VALUE") as q:
             last_news = -math.inf
@@ -196,12 +197,11 @@ class ParamClient(ParamInterface):
                     list_requests += 1
                     last_news = time.monotonic()
                 elif count is not None and quiet >= self.timeout:
-                    missing = [i for i in range(count) if i not in by_index]
-                    if any(tries.get(i, 0) >= self.attempts for i in missing):
+                    if fruitless >= self.attempts:
                         break
-                    for i in missing[:10]:
-                        tries[i] = tries.get(i, 0) + 1
+                    for i in [i for i in range(count) if i not in by_index][:10]:
                         link.send(link.mav.param_request_read_encode(sysid, compid, b"", i))
+                    fruitless += 1
                     last_news = time.monotonic()
                 got = wait_for(q, self._from_vehicle, min(deadline, time.monotonic() + 0.2))
                 if got is None:
@@ -213,7 +213,7 @@ class ParamClient(ParamInterface):
                 count = self.count = msg.param_count
                 if msg.param_index not in by_index:
                     by_index[msg.param_index] = name
-                    last_news = time.monotonic()
+                    last_news, fruitless = time.monotonic(), 0
                 if len(by_index) >= count:
                     return {by_index[i]: self._values[by_index[i]] for i in sorted(by_index)}
         if count is None:
@@ -223,7 +223,7 @@ class ParamClient(ParamInterface):
         missing = [i for i in range(count) if i not in by_index]
         raise LinkError(
             f"{link.endpoint.text}: parameter list incomplete, {len(missing)} of {count} missing "
-            f"(indices {missing[:10]}{'...' if len(missing) > 10 else ''}) after retries"
+            f"(indices {missing[:10]}{'...' if len(missing) > 10 else ''}) after {self.attempts} unanswered rounds"
         )
 
     def get(self, name: str) -> float:

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from mavcal.mavlink_bridge import connect
+from mavcal.mavlink_bridge import ParamClient, connect
 from tests.bridge.conftest import SPEEDUP
 
 OFFSET, DRIFT_PPM, LATENCY, JITTER = 1234.5, 2000.0, 0.004, 0.004
@@ -59,6 +59,16 @@ def test_loss_and_duplicates_are_handled_recording_keeps_going_and_clock_is_reco
         delay = acc.t_host - clock.fc_to_host(acc.t_fc)
         assert LATENCY / SPEEDUP < np.median(delay) < (LATENCY + JITTER) / SPEEDUP + 0.05  # + the bench's lag
         assert clock.latency == pytest.approx(np.mean(delay), abs=2e-3)
+
+
+def test_a_link_that_loses_a_third_of_everything_still_gives_every_parameter(own_bench):
+    """Each missing index used to get 5 requests: at 30 % loss both ways one of ~90 failed all five in most reads."""
+    bench = own_bench("ardupilot", link="loss = 0.3\n")
+    with connect(bench.fc, timeout=30) as vehicle:
+        for _ in range(3):
+            vehicle.params = ParamClient(vehicle.link, vehicle.target, lambda: vehicle.identity.param_encoding)
+            every = vehicle.params.fetch_all()
+            assert len(every) == vehicle.params.count
 
 
 def test_a_reboot_mid_session_is_survived(own_bench):
