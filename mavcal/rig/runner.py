@@ -115,8 +115,12 @@ class Rig:
         plan: Plan,
         fc_samples: Callable[[], int] | None = None,
         on_progress: Callable[[dict], None] | None = None,
+        on_abort: Callable[[RigLog], None] | None = None,
     ) -> RigLog:
-        """Run ``plan`` and return every servo sample taken meanwhile (see :class:`mavcal.samples.RigLog`)."""
+        """Run ``plan`` and return every servo sample taken meanwhile (see :class:`mavcal.samples.RigLog`).
+
+        A plan cut short (Ctrl-C, a servo fault, the FC lost) hands what was logged until then to ``on_abort``
+        before the error goes on: the recording of the phase stays whole, the FC's half and the rig's."""
         with self._guarded():
             start = self.present()
         for i, targets in enumerate(joint_targets(plan, start)):
@@ -133,6 +137,10 @@ class Rig:
                     self._run_segment(i, seg, fc_samples)
                 self._segment = -1
             return self._riglog()
+        except BaseException:
+            if on_abort is not None and self._rows:
+                on_abort(self._riglog())
+            raise
         finally:
             self._rows = None
             self._progress = None

@@ -252,12 +252,15 @@ class _Session:
                     )
                 return rec.count("acc", 0)
 
-            log = rig.run(plan, fc_samples=fc_samples, on_progress=on_progress)
+            def save(log) -> None:
+                save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
+
+            log = rig.run(plan, fc_samples=fc_samples, on_progress=on_progress, on_abort=save)
             self._catch_up(rec)
             self.shortfalls[name] = [str(s) for s in rec.rate_report() if not s.ok]
         finally:
             rec.stop()
-        save_rig_log(self.bundle / f"rig_{name}.npz", log, time.time() - time.monotonic())
+        save(log)
         return load_phase(self.bundle, name, self.sources, self.result.identity.get("sysid"))
 
     def _catch_up(self, rec) -> None:

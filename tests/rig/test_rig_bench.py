@@ -174,13 +174,17 @@ def test_ctrl_c_parks_and_switches_torque_off(ideal_rig):
     plan = pl.Plan("p", tuple(pl.StaticPose(tuple(D([10.0 * k, 5.0 * k, 20.0 * k])), 20) for k in range(1, 5)))
     rig = Rig(RigConfig(port=ideal_rig))
     rig.open()
+    kept = []
     try:
         with pytest.raises(UserAbort, match="interrupted; the rig stopped, returned to zero, torque is off"):
-            rig.run(plan, on_progress=interrupt)
+            rig.run(plan, on_progress=interrupt, on_abort=kept.append)
         assert np.allclose(rig.present(), 0.0, atol=4.5 * RAD_PER_STEP)
     finally:
         rig.close()
     assert _torque(ideal_rig) == [0, 0, 0]
+    (log,) = kept  # what was logged until the interrupt, handed over rather than lost
+    assert set(log.segment.tolist()) >= {0, 1} and 3 not in log.segment
+    assert np.allclose(log.joints[log.segment == 0].mean(axis=0), D([10.0, 5.0, 20.0]), atol=4.5 * RAD_PER_STEP)
 
 
 def test_second_ctrl_c_skips_parking_but_torque_goes_off(own_rig):
