@@ -15,7 +15,9 @@ from mavcal.params import files
 from tests.simbench import default_truth, run_bench
 from tests.vehicle_params import changed_parameters
 
-OUTAGE = (110.0, 170.0)  #: simulated seconds: inside the calibration plan (the verify phase before takes ~65 s)
+#: simulated seconds: inside the calibration plan (the FC boots, settles 40 s and verifies for ~63 s: the plan's
+#: streams start near 105 s; an outage at 110 s could fall before the first sample and fail the stream check)
+OUTAGE = (135.0, 195.0)
 
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
