@@ -27,6 +27,7 @@ import uvicorn
 from mavcal.errors import UserAbort
 from mavcal.fleet.manifest import RigSpec
 from mavcal.fleet.store import Store
+from mavcal.rig.plans import NAMED_PLANS
 from mavcal.server.api import create_app
 
 TOKEN = "s3cret-token"
@@ -157,7 +158,7 @@ def test_openapi_schema_is_published_to_token_holders(service):
     ("body", "status", "reason"),
     [
         ({"rig": "rig-z"}, 404, "no rig named 'rig-z'"),
-        ({"rig": "rig-a", "plan": "/no/such/plan.toml"}, 400, "plan: one of paper, fast, verify"),
+        ({"rig": "rig-a", "plan": "/no/such/plan.toml"}, 400, f"plan: one of {', '.join(NAMED_PLANS)}"),
         ({"rig": "rig-a", "gravity": 980.665}, 400, "gravity 980.665 m/s² is not one found on Earth"),
         ({"rig": "rig-a", "fc": "carrier-pigeon"}, 400, "carrier-pigeon"),
         ({"rig": "rig-a", "autopilot": "inav"}, 422, "autopilot"),
