@@ -137,7 +137,8 @@ class Recorder:
         return f"{first} -> sent", "REQUEST_DATA_STREAM"
 
     def catch_up(self, quiet_s: float = 10.0, most_s: float = 180.0) -> float:
-        """Wait until the samples the FC took before now have arrived; return the FC seconds still missing.
+        """Wait until the samples the FC took before now have arrived; return the FC seconds still missing (0 when
+        the newest sample is within :attr:`catch_up_slack` of the FC's time).
 
         On a host short of CPU a stream backs up and is seconds behind when the rig stops. The FC's time now is
         asked (SYSTEM_TIME, asked again if lost); the wait goes on while samples keep coming, however long the
@@ -159,7 +160,8 @@ class Recorder:
             elif now - progress > quiet_s or now - start > most_s:
                 break
             time.sleep(0.02)
-        return max(0.0, target - store.latest_fc)
+        behind = target - store.latest_fc
+        return behind if behind > self.catch_up_slack else 0.0
 
     @property
     def catch_up_slack(self) -> float:

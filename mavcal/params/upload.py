@@ -250,6 +250,10 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
     return list(values)
 
 
+def _not_restored(name: str) -> bool:
+    return name in NOT_RESTORED or name.startswith(NOT_RESTORED_PREFIXES)
+
+
 def relearned_at_boot(ap: Autopilot, params: Mapping[str, float]) -> set[str]:
     """The gyro offsets that a boot-time learner left on by ``params`` (ArduPilot INS_GYR_CAL=1) relearns at boot."""
     if not any(params.get(n) == 1 for n in ap.boot_learners):
@@ -263,7 +267,7 @@ def firmware_owned(flavour: str, params: Mapping[str, float]) -> set[str]:
     measures at every boot (NOT_RESTORED_PREFIXES), what it learns while it runs (``Autopilot.self_learned``) and
     the gyro offsets relearned at boot (:func:`relearned_at_boot`)."""
     ap = autopilot(flavour)
-    owned = {n for n in params if n in NOT_RESTORED or n.startswith(NOT_RESTORED_PREFIXES)}
+    owned = {n for n in params if _not_restored(n)}
     return owned | set(ap.self_learned(params)) | relearned_at_boot(ap, params)
 
 
@@ -277,11 +281,6 @@ def restore(vehicle: Vehicle, backup: str | Path | Mapping[str, float], *, timeo
         current = read_all(vehicle)
         types = dict(vehicle.params.types)
         wanted = {
-            n: v
-            for n, v in saved.items()
-            if n in current
-            and n not in NOT_RESTORED
-            and not n.startswith(NOT_RESTORED_PREFIXES)
-            and _differs(current, types, n, v)
+            n: v for n, v in saved.items() if n in current and not _not_restored(n) and _differs(current, types, n, v)
         }
         return _put_back(vehicle, wanted, timeout) if wanted else []

@@ -268,7 +268,7 @@ class _Session:
         missing = rec.catch_up()
         if missing == math.inf:
             raise LinkError(f"the FC on {self.opts.fc} went silent at the plan's end (no sample, no SYSTEM_TIME)")
-        if missing > rec.catch_up_slack:
+        if missing > 0:
             raise LinkError(
                 f"the FC's samples of the plan's last {missing:.1f} s did not arrive: its stream fell behind and "
                 "stopped catching up (a host short of CPU, or a link too slow for the requested rates)"

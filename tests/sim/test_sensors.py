@@ -66,45 +66,46 @@ def test_attitude_filter_converges_to_the_true_attitude(euler_deg):
     assert np.degrees(ahrs.euler()) == pytest.approx(euler_deg, abs=0.5)
 
 
-def test_body_rate_integrates_to_the_move_even_when_sampled_after_the_goal_was_written():
+@pytest.fixture
+def ideal_rig():
+    """An ideal rig's servos and plate, no port needed; its clock at 1x."""
     clock = SimClock(1.0)
     rig = RigEmulator(clock, RigTruth.from_dict({}))
-    try:
-        roll = rig.servos[0]
-        t_write = clock.now() + 0.05
-        roll.write(64, bytes([1]), t_write)
-        roll.write(116, (2048 + 341).to_bytes(4, "little"), t_write)  # +29.97 deg, unlimited profile
-        dt = 1e-5
-        ts = np.arange(t_write - 0.02, t_write + 0.2, dt)  # starts in the past of the write
-        _, w, _ = PlateSampler(rig)(ts)
-        moved = math.degrees(np.sum(w[:, 0]) * dt)
-        assert moved == pytest.approx(341 * 360 / 4096, abs=0.01)
-    finally:
-        rig.stop()
+    yield clock, rig
+    rig.stop()
 
 
-def test_a_batch_over_a_move_and_its_return_sampled_after_both_goals_sees_the_move():
+def test_body_rate_integrates_to_the_move_even_when_sampled_after_the_goal_was_written(ideal_rig):
+    clock, rig = ideal_rig
+    roll = rig.servos[0]
+    t_write = clock.now() + 0.05
+    roll.write(64, bytes([1]), t_write)
+    roll.write(116, (2048 + 341).to_bytes(4, "little"), t_write)  # +29.97 deg, unlimited profile
+    dt = 1e-5
+    ts = np.arange(t_write - 0.02, t_write + 0.2, dt)  # starts in the past of the write
+    _, w, _ = PlateSampler(rig)(ts)
+    moved = math.degrees(np.sum(w[:, 0]) * dt)
+    assert moved == pytest.approx(341 * 360 / 4096, abs=0.01)
+
+
+def test_a_batch_over_a_move_and_its_return_sampled_after_both_goals_sees_the_move(ideal_rig):
     """A starved bench runs the FC's loop seconds late: the bus has taken the return goal before the batch that
     covers the move out is computed. Its rates must still integrate to the angles (they read 0 before the
     latest goal, and the FC saw the plate turn with a still gyro)."""
-    clock = SimClock(1.0)
-    rig = RigEmulator(clock, RigTruth.from_dict({}))
-    try:
-        roll = rig.servos[0]
-        t_out = clock.now() + 0.05
-        roll.write(64, bytes([1]), t_out)
-        roll.write(112, (40).to_bytes(4, "little"), t_out)  # 9 rpm: 150 steps/s
-        roll.write(116, (2048 + 341).to_bytes(4, "little"), t_out)  # +30 deg
-        roll.write(116, (2048).to_bytes(4, "little"), t_out + 1.0)  # back, before it arrived
-        dt = 1e-4
-        ts = np.arange(t_out - 0.02, t_out + 3.0, dt)
-        r, w, _ = PlateSampler(rig)(ts)
-        angle = np.array([math.atan2(m[1, 2], m[2, 2]) for m in r])  # roll of R_BE
-        turned = np.cumsum(w[:, 0]) * dt
-        assert np.max(np.abs(turned - (angle - angle[0]))) < math.radians(0.05)
-        assert math.degrees(angle.max()) > 10  # it got a good way out before it turned back
-    finally:
-        rig.stop()
+    clock, rig = ideal_rig
+    roll = rig.servos[0]
+    t_out = clock.now() + 0.05
+    roll.write(64, bytes([1]), t_out)
+    roll.write(112, (40).to_bytes(4, "little"), t_out)  # 9 rpm: 150 steps/s
+    roll.write(116, (2048 + 341).to_bytes(4, "little"), t_out)  # +30 deg
+    roll.write(116, (2048).to_bytes(4, "little"), t_out + 1.0)  # back, before it arrived
+    dt = 1e-4
+    ts = np.arange(t_out - 0.02, t_out + 3.0, dt)
+    r, w, _ = PlateSampler(rig)(ts)
+    angle = np.array([math.atan2(m[1, 2], m[2, 2]) for m in r])  # roll of R_BE
+    turned = np.cumsum(w[:, 0]) * dt
+    assert np.max(np.abs(turned - (angle - angle[0]))) < math.radians(0.05)
+    assert math.degrees(angle.max()) > 10  # it got a good way out before it turned back
 
 
 def test_imu_noise_and_bias_walk_have_their_stated_sizes():
