@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -37,6 +38,10 @@ NOMINAL_IMU_RATE_HZ = 100.0
 TICK_WRAP_MS = 32768
 #: Polls of look-ahead before a sweep leg ends at which the next leg is sent (keeps the motion continuous).
 SWEEP_LOOKAHEAD_POLLS = 3.0
+#: The span of polls over which the servo clock's pace against the host's is measured (its tick is in ms).
+CLOCK_WINDOW_S = 0.5
+#: The fastest servo clock (against the host's) the poll pacing follows: the tests run benches at up to 20.
+MAX_CLOCK_RATIO = 20.0
 
 
 class Rig:
@@ -58,6 +63,7 @@ class Rig:
         self._last_tick: int | None = None
         self._servo_ms = 0.0  #: servo clock, ms since open (unwrapped Realtime Tick)
         self._next_poll = 0.0  #: host time of the next paced poll
+        self._clock: deque[tuple[float, float]] = deque()  #: (host s, servo ms) of the recent polls
         self._last_status: Status | None = None
         self._progress: Callable[[dict], None] | None = None
         self._plan_len = 0
@@ -264,21 +270,38 @@ class Rig:
         return status
 
     def _poll(self) -> Status:
-        """One status read on the poll-rate grid (host pacing only), logged when a plan runs."""
+        """One status read every 1/poll_rate_hz of the servos' own clock, logged when a plan runs.
+
+        The polls are the encoder reference of every fit and attitude check, so their density is set in the
+        time the servos measure: on hardware that is the host's, on a bench running ``k`` times faster than
+        real time the host polls ``k`` times as often (at 50 Hz of host time a speed-up of 5 left 10 Hz of
+        bench time, and the reference cut the corners of every move). The host clock only paces.
+        """
         now = time.monotonic()
         if self._next_poll > now:
             time.sleep(self._next_poll - now)
         else:
             self._next_poll = now  # behind (a slow bus): no burst to catch up
-        self._next_poll += 1.0 / self.config.poll_rate_hz
+        self._next_poll += 1.0 / (self.config.poll_rate_hz * self._clock_ratio())
         status = self._read()
         t_host = time.monotonic()
+        self._clock.append((t_host, self._servo_ms))
         if self._rows is not None:
             rates = self._sign * status.velocity * np.deg2rad(DPS_PER_VELOCITY_UNIT)
             moving, joints = bool(status.moving.any()), self._joints(status)
             self._rows.append((t_host, joints, rates, moving, self._segment, self._servo_ms / 1000.0))
             self._report({"phase": "move" if moving else "settle", "joints": joints.tolist()})
         return status
+
+    def _clock_ratio(self) -> float:
+        """Servo seconds per host second over the last CLOCK_WINDOW_S of polls, never below 1 (a stalled
+        bench slows nothing down further) nor above MAX_CLOCK_RATIO."""
+        while len(self._clock) > 2 and self._clock[-1][0] - self._clock[1][0] >= CLOCK_WINDOW_S:
+            self._clock.popleft()
+        if len(self._clock) < 2 or self._clock[-1][0] - self._clock[0][0] < CLOCK_WINDOW_S:
+            return 1.0
+        (h0, s0), (h1, s1) = self._clock[0], self._clock[-1]
+        return float(np.clip((s1 - s0) / 1000.0 / (h1 - h0), 1.0, MAX_CLOCK_RATIO))
 
     def _relabel_last(self, segment: int) -> None:
         if self._rows:

@@ -6,7 +6,8 @@ REBOOT, CLEAR, SYNC_READ, SYNC_WRITE, BULK_READ, BULK_WRITE, FAST_SYNC_READ and 
 the Status Return Level and Return Delay Time rules of the e-manual. Like a wire, a servo whose Baud
 Rate(8) differs from the port's termios speed hears nothing, and (``wire_timing``) a reply arrives only
 after the bytes would have crossed the wire: ``bytes * 10 / baud`` for the request and each reply plus
-the Return Delay Time, in host seconds. Status packets can be dropped or corrupted with the truth's
+the Return Delay Time, in simulated seconds (a bench run k times faster than real time has a bus k times
+faster in host time, as the servos' clock sees it). Status packets can be dropped or corrupted with the truth's
 probabilities, all the time or inside its fault window of simulated time.
 """
 
@@ -143,12 +144,13 @@ class RigEmulator:
     def _handle(self, packet: Packet, now: float) -> None:
         baud = self._port_baud()
         listening = [s for s in self.servos if not self.truth.baud_check or s.baud == baud]
-        byte_time = 10.0 / baud if self.truth.wire_timing and baud else 0.0
+        # the wire's time is simulated time: at a speed-up of k the bytes cross k times faster in host time
+        byte_time = 10.0 / baud / self._clock.speedup if self.truth.wire_timing and baud else 0.0
         t_wire = max(now, self._bus_free) + packet.wire_length * byte_time
         p_drop, p_bad = self._status_fault_chances()
         out = []
         for servo, reply in self._execute(packet, listening):
-            t_wire += servo.return_delay_s * (byte_time > 0) + len(reply) * byte_time
+            t_wire += (servo.return_delay_s / self._clock.speedup) * (byte_time > 0) + len(reply) * byte_time
             draw = self._rng.random() if p_drop or p_bad else 1.0
             if draw < p_drop:
                 continue

@@ -4,7 +4,7 @@ Schema (TOML; every key optional, the defaults are those of an ideal rig)::
 
     [rig]
     baud_check = true                # answer only if the port's speed equals the servo's Baud Rate(8)
-    wire_timing = true               # deliver replies after their wire time: bytes * 10 / baud (host s)
+    wire_timing = true               # deliver replies after their wire time: bytes * 10 / baud (simulated s)
     status_drop_probability = 0.0    # chance that a status packet is lost
     status_corrupt_probability = 0.0 # chance that a status packet arrives with a bad CRC
     status_fault_window = []         # [t0, t1] simulated s: the drop/corrupt chances apply only then ([] = always)

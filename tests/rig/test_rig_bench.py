@@ -131,6 +131,8 @@ def test_plan_logged_within_encoder_error(tmp_path):
     assert np.allclose(log.joints[sweep][-1], D([-40.0, 20.0, 20.0]), atol=tol)
     assert progress and {"segment", "segments", "phase"} <= set(progress[-1])
     assert json.dumps(progress)  # the service streams these events as JSON
+    # 50 polls per second of the servos' clock, not the host's: at speed-up 5 host pacing left 10 Hz
+    assert np.median(np.diff(log.t_servo)) <= 1.5 / cfg.poll_rate_hz
 
 
 def test_hold_counts_fc_samples(ideal_rig):
