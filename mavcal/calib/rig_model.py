@@ -26,10 +26,11 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from mavcal.calib.results import SensorFit, jsonable
-from mavcal.calib.segments import Motion, StaticPose
+from mavcal.calib.segments import Motion, StaticPose, last_move_signs
 from mavcal.calib.uncertainty import information_inverse, mad_outliers, numeric_jacobian
 from mavcal.conventions.frames import euler_from_r_be
 from mavcal.errors import FitQualityError
+from mavcal.samples import RigLog
 
 NAMES = (
     "base_tilt_north",
@@ -88,6 +89,13 @@ class RigGeometry:
         if joint == 2:
             after = Rotation.from_rotvec([e1, 0.0, 0.0]) * Rotation.from_rotvec([0.0, p + zp, 0.0]) * after
         return after.inv().apply(np.eye(3)[joint])
+
+    def plate_attitude(self, rig: RigLog) -> RigLog:
+        """The rig log with its joint readings turned into the plate's attitude through this rig's errors,
+        each joint's gear play on the side it last moved from (0.25 deg of play left up to 0.125 deg per joint
+        in a reference without it)."""
+        joints = np.asarray(rig.joints, float)
+        return replace(rig, joints=self.attitude(joints, last_move_signs(np.unwrap(joints, axis=0))))
 
     def pose(self, pose: StaticPose) -> StaticPose:
         return replace(pose, euler=self.attitude(pose.euler, pose.approach))

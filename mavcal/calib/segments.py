@@ -231,7 +231,7 @@ def find_statics(
     step = max(series.quantum, series.resolution)  # a raw series keeps its step as resolution
     floor = 3 * (step**2 / 12) + 1e-12 * float(np.median(np.sum(xyz**2, axis=1)))
     poses = []
-    approach = _approach(joints)
+    approach = last_move_signs(joints)
     for (index, sel, rig_sel), var in zip(candidates, variances, strict=True):
         keep = sel[_longest_true(var <= variance_factor * baseline + floor)]
         if keep.size < min_samples:
@@ -245,9 +245,9 @@ def find_statics(
 MOVE_STEP = np.deg2rad(0.5)
 
 
-def _approach(joints: np.ndarray) -> np.ndarray:
+def last_move_signs(joints: np.ndarray) -> np.ndarray:
     """(N, 3) the sign of each joint's last move up to each rig sample (0 before any): which side of its gear
-    play the horn rests on."""
+    play the horn rests on (RigGeometry.true_joints' ``approach``)."""
     step = np.diff(joints, axis=0, prepend=joints[:1])
     sign = np.where(np.abs(step) > MOVE_STEP, np.sign(step), np.nan)
     out = np.zeros_like(sign)

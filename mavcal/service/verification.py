@@ -122,7 +122,7 @@ def verify(
     uploaded = held is not None
     held = held if uploaded else before_params
     if fit.rig is not None:  # the rig calibrated itself: its encoders' attitude through its own errors
-        before, after = (_true_attitude(p, fit.rig) for p in (before, after))
+        before, after = (replace(p, rig=fit.rig.plate_attitude(p.rig)) for p in (before, after))
     checks = {
         "ekf_before": ekf_check(before, None, flavour, before_params, noise, "ekf_before", gravity),
         "ekf_predicted": ekf_check(
@@ -173,10 +173,6 @@ def pair_maneuvers(before: list[dict], after: list[dict]) -> list[tuple[int | No
         else:  # no counterpart of the same class: reported, never compared
             pairs += [(i, None) for i in range(i0, i1)] + [(None, j) for j in range(j0, j1)]
     return pairs
-
-
-def _true_attitude(phase: Phase, geometry) -> Phase:
-    return replace(phase, rig=replace(phase.rig, joints=geometry.attitude(phase.rig.joints)))
 
 
 def _none(label: str) -> dict:

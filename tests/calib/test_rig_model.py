@@ -10,6 +10,7 @@ from mavcal.calib.rig_model import RigGeometry, estimate_geometry
 from mavcal.calib.segments import StaticPose
 from mavcal.conventions.frames import G0
 from mavcal.errors import FitQualityError
+from mavcal.samples import RigLog
 from tests.calib import synthetic as sy
 
 #: base tilt N/E, pitch zero, pitch and roll axis errors, roll and pitch gear play
@@ -89,3 +90,17 @@ def test_a_level_reference_is_a_prior_and_too_few_poses_an_error():
     assert abs(held.params[2] - TRUE[2]) < abs(free.params[2] - TRUE[2]) + np.deg2rad(0.005)
     with pytest.raises(FitQualityError, match="at least 6"):
         estimate_geometry(data[:5], fit)
+
+
+def test_the_plate_attitude_of_a_rig_log_takes_each_joints_play_on_the_side_it_last_moved_from():
+    """Roll goes to +10 deg and back to 0, pitch to -10 and back: at rest after the return the horn sits half
+    the play behind the encoder, on the side each joint came from, and the plate's attitude says so."""
+    geometry = RigGeometry(np.deg2rad([0.0, 0.0, 0.0, 0.0, 0.0, 0.25, 0.2]))
+    path = np.deg2rad(np.concatenate([np.linspace(0, 10, 11), np.linspace(10, 0, 11)[1:]]))
+    joints = np.column_stack([path, -path, np.zeros_like(path)])
+    n = len(path)
+    rig = RigLog(np.arange(n, dtype=float), joints, np.zeros((n, 3)), np.ones(n, bool), np.zeros(n, int))
+    plate = geometry.plate_attitude(rig).joints
+    assert np.allclose(np.rad2deg(plate[-1]), [0.125, -0.1, 0.0], atol=1e-9)  # roll came down, pitch up
+    assert np.allclose(np.rad2deg(plate[5]), [5 - 0.125, -5 + 0.1, 0.0], atol=1e-9)  # on the way out
+    assert np.allclose(plate[0], 0.0)  # before any move: no side known, the reading as it is
