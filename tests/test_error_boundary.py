@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -149,6 +150,10 @@ def test_the_bench_dies_with_a_sigkilled_demo(tmp_path):
         while _alive(bench) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not _alive(bench), "the bench outlived the demo that started it"
+        # it went quietly: its stderr died with the demo, and telling it so once ended in a traceback
+        logs = Path(tempfile.gettempdir()).glob("mavcal-crash-*.log")
+        crashes = [f for f in logs if f"--parent-pid {demo.pid}" in f.read_text()]
+        assert not crashes, crashes[0].read_text()
     finally:
         if demo.poll() is None:
             demo.kill()

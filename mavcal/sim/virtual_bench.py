@@ -100,7 +100,7 @@ def run(
         print("ready", flush=True)
         while not stop.is_set():
             if parent.gone():
-                print("mavcal sim: the process that started it is gone", file=sys.stderr)
+                _say("mavcal sim: the process that started it is gone")
                 break
             autopilot.step(clock.tick())
             link.wait(HOST_TICK)
@@ -108,5 +108,13 @@ def run(
         rig.stop()
         link.close()
     starved = f" (the host was short of CPU: the bench stood still for {clock.dropped:.1f} s)" if clock.dropped else ""
-    print(f"mavcal sim: stopped{starved}", file=sys.stderr)
+    _say(f"mavcal sim: stopped{starved}")
     return 0
+
+
+def _say(line: str) -> None:
+    """A line on stderr, which is gone with a parent that died (SIGKILL): then there is no one to tell."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (BrokenPipeError, OSError):
+        pass
