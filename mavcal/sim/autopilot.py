@@ -165,6 +165,7 @@ class Autopilot:
                     self.fw.params.set(name, float(v))
                 changed += names
         if changed:  # saved and announced, like a parameter set (the module sees its own change too)
+            self.fw.parameters_changed()
             self.online_gyro_cal.parameters_changed(t)
             for name in changed:
                 self._send(t, self._param_value(name))

@@ -13,7 +13,9 @@ PX4 (sensor_calibration):
     gyro   y = R @ (x - CAL_GYROn_OFF)
     mag    y = R @ (S @ (x - CAL_MAGn_OFF))                S symmetric from SCALE/ODIAG (gauss)
     a slot n is used only if CAL_*n_ID equals the sensor's device id, else identity (and board rotation).
-    MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN is DENIED, as PX4 SITL answers it; CAL_* apply at once.
+    MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN is DENIED, as PX4 SITL answers it; CAL_* apply at once, but each
+    vector only if it moved by more than LIVE_RELOAD_MIN (sensor_calibration's set_offset/set_scale/
+    set_offdiagonal), or at boot: PX4 SITL kept a 7 mrad/s CAL_GYRO0_*OFF upload out of its gyro (issue 19).
 
 ArduPilot's custom rotations, as ArduCopter SITL showed (notes/issue-11.md, difference 8): CUST_ROT1_*/CUST_ROT2_*
 are left out of the parameter list (and its count) while CUST_ROT_ENABLE is 0, at once when it changes, yet
@@ -80,6 +82,9 @@ class Firmware:
 
     def on_boot(self) -> None:
         """Read the parameters the real firmware reads only at boot."""
+
+    def parameters_changed(self) -> None:
+        """A parameter was set (over the link or by an onboard learner): reload what the firmware reloads."""
 
     def listed(self) -> list[str]:
         """The parameters PARAM_REQUEST_LIST sends, in order (their positions are the indices)."""
@@ -351,6 +356,13 @@ class ArduPilot(Firmware):
         return mg / 1000.0
 
 
+#: PX4's sensor_calibration setters take a reloaded CAL_* vector only when it differs from the one in force by
+#: more than this (Gyroscope::set_offset 0.01 rad/s; Accelerometer offset/scale, Magnetometer scale/offdiagonal
+#: 0.01; Magnetometer offset 0.005 gauss in PX4 main: the larger is emulated), or when none was loaded yet (boot)
+LIVE_RELOAD_MIN = 0.01
+_LIVE_VECTORS = {"ACC": ("OFF", "SCALE"), "GYRO": ("OFF",), "MAG": ("OFF", "SCALE", "ODIAG")}
+
+
 class Px4(Firmware):
     flavour = "px4"
     autopilot = MAV_AUTOPILOT_PX4
@@ -410,6 +422,25 @@ class Px4(Firmware):
                     d += _vec_defs(base, 0.0, "ODIAG") + _vec_defs(base, 0.0, "COMP")
         return d
 
+    def on_boot(self) -> None:
+        """Every CAL_* vector loaded, whatever its size."""
+        self._in_force: dict[tuple[str, str], np.ndarray] = {}
+        self.parameters_changed(boot=True)
+
+    def parameters_changed(self, boot: bool = False) -> None:
+        """ParametersUpdate of each sensor's calibration: a vector that moved by LIVE_RELOAD_MIN or less stays."""
+        for kind, suffixes in _LIVE_VECTORS.items():
+            for n in range(self.SLOTS):
+                for suffix in suffixes:
+                    key = (f"CAL_{kind}{n}_", suffix)
+                    new = np.asarray(self.params.vec(*key), float)
+                    if boot or np.linalg.norm(new - self._in_force[key]) > LIVE_RELOAD_MIN:
+                        self._in_force[key] = new
+
+    def _vec(self, slot: str, suffix: str) -> np.ndarray:
+        """A CAL_* vector as the running calibration holds it (not necessarily as the parameters say)."""
+        return self._in_force[(slot, suffix)]
+
     def wire_value(self, name: str) -> tuple[float, int]:
         d = self.params.definition(name)
         v = self.params[name]
@@ -430,6 +461,7 @@ class Px4(Firmware):
             self.params.set(name, value)
         else:
             self.params.set(name, struct.unpack("<i", raw4)[0])
+        self.parameters_changed()
         return [name]
 
     def _level(self) -> np.ndarray:
@@ -453,13 +485,13 @@ class Px4(Firmware):
         slot = self._slot("ACC", self.truth.imu[i].accel_id)
         if slot is None:
             return x @ self._board().T
-        off = np.asarray(self.params.vec(slot, "OFF")) * self.offset_sign(i, estimator)
-        scale = np.asarray(self.params.vec(slot, "SCALE"))
+        off = self._vec(slot, "OFF") * self.offset_sign(i, estimator)
+        scale = self._vec(slot, "SCALE")
         return ((x - off) * scale) @ self._board().T
 
     def correct_gyro(self, i: int, x: np.ndarray, *, calibrating: bool = False) -> np.ndarray:
         slot = self._slot("GYRO", self.truth.imu[i].gyro_id)
-        off = 0.0 if slot is None else np.asarray(self.params.vec(slot, "OFF"))
+        off = 0.0 if slot is None else self._vec(slot, "OFF")
         return (x - off) @ self._board().T
 
     def correct_mag(self, i: int, x: np.ndarray) -> np.ndarray:
@@ -469,10 +501,10 @@ class Px4(Firmware):
         p = self.params
         rot = p[slot + "ROT"]  # -1: internal, rotated with the board
         r = self._level() @ self._rot(rot) if rot >= 0 else self._board()
-        sx, sy, sz = p.vec(slot, "SCALE")
-        ox, oy, oz = p.vec(slot, "ODIAG")
+        sx, sy, sz = self._vec(slot, "SCALE")
+        ox, oy, oz = self._vec(slot, "ODIAG")
         s = np.array([[sx, ox, oy], [ox, sy, oz], [oy, oz, sz]])
-        off = np.asarray(p.vec(slot, "OFF"))
+        off = self._vec(slot, "OFF")
         return (x - off) @ s.T @ r.T
 
     def scaled_imu_mag(self, i: int, raw: np.ndarray, corrected: np.ndarray) -> np.ndarray:
@@ -483,8 +515,7 @@ class Px4(Firmware):
         slot = self._slot("GYRO", self.truth.imu[i].gyro_id)
         if slot is None:
             return [], np.zeros(3)
-        names = [f"{slot}{a}OFF" for a in _XYZ]
-        return names, np.array([self.params[n] for n in names])
+        return [f"{slot}{a}OFF" for a in _XYZ], self._vec(slot, "OFF")
 
 
 FLAVOURS: dict[str, type[Firmware]] = {"ardupilot": ArduPilot, "px4": Px4}
