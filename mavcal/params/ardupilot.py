@@ -428,6 +428,7 @@ class ArduPilot:
     unlisted = UNLISTED
     level_trim_names = ("AHRS_TRIM_X", "AHRS_TRIM_Y")  # rad, at the AHRS level: no stream carries them
     rules = RULES
+    live_reload_min = 0.0  # every value it takes acts (at once or after the reboot the upload makes)
 
     offset_names = staticmethod(offset_names)
     scale_names = staticmethod(scale_names)
@@ -450,6 +451,10 @@ class ArduPilot:
     driver_step = staticmethod(driver_step)
     self_learned = staticmethod(self_learned)
     attitude_trim = staticmethod(attitude_trim)
+
+    @staticmethod
+    def live_vectors(names: list[str]) -> list[list[str]]:
+        return []
 
     @staticmethod
     def stream_chain(params: Params, sensor: str, instance: int, source: str) -> Affine3:

@@ -39,6 +39,8 @@ class Autopilot(Protocol):
     unlisted: dict[str, tuple[str, ...]]
     level_trim_names: tuple[str, ...]  #: roll and pitch trim on the attitude (rad); () if the board rotation levels
     rules: list[Rule]  #: documented ranges and sanity limits
+    #: a vector of :meth:`live_vectors` the running firmware takes only if it moved by more than this (0: none)
+    live_reload_min: float
 
     # -- names and instances --------------------------------------------------------------
     def offset_names(self, sensor: str, i: int) -> list[str]: ...
@@ -77,6 +79,11 @@ class Autopilot(Protocol):
     def reboot_settles(self, changed: list[str]) -> bool:
         """Whether a reboot after these changes lets the estimator start from the new values, where it
         would otherwise take long to re-converge from states learned on the old ones."""
+        ...
+
+    def live_vectors(self, names: list[str]) -> list[list[str]]:
+        """The parameter vectors holding one of ``names`` that the running firmware reloads only when they
+        move by more than ``live_reload_min`` (PX4's sensor_calibration), else keeps the old in force."""
         ...
 
     def prearm_problems(self, merged: Params, values: Params) -> list[str]: ...

@@ -11,6 +11,7 @@ Instance numbers are the CAL slot numbers 0..3.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import scipy.linalg
@@ -47,6 +48,13 @@ _SIM_FIFO_DEVICE = (4, 1, 0x14)
 REBOOT_REQUIRED = {"SENS_BOARD_ROT", "IMU_GYRO_CAL_EN", "MBE_ENABLE"}
 
 _STEM = {"acc": "CAL_ACC", "gyro": "CAL_GYRO", "mag": "CAL_MAG"}
+
+#: sensor_calibration reloads CAL_* live, but each setter (Gyroscope::set_offset, Accelerometer::set_offset/
+#: set_scale, Magnetometer::set_scale/set_offdiagonal: 0.01; Magnetometer::set_offset 0.005 gauss) takes a
+#: vector only when it differs from the one in force by more than this, or at boot (which PX4 SITL refuses):
+#: PX4 SITL kept a 7 mrad/s CAL_GYRO0_*OFF upload out of its gyro, the parameters read back as uploaded (issue 19)
+LIVE_RELOAD_MIN = 0.01
+_LIVE_VECTOR = re.compile(r"(CAL_(?:ACC|GYRO|MAG)\d_)[XYZ](OFF|SCALE|ODIAG)")
 
 
 def _stem(sensor: str, i: int) -> str:
@@ -85,6 +93,13 @@ def custom_euler_names(i: int) -> list[str]:
 def storage_instance(params: Params, sensor: str, stream_instance: int) -> int:
     """The CAL slot of a stream's instance: PX4 fills the slots in sensor order on its first calibration."""
     return stream_instance
+
+
+def live_vectors(names: list[str]) -> list[list[str]]:
+    """The CAL_* vectors (X, Y, Z names) that hold one of ``names`` and reload live only by more than
+    LIVE_RELOAD_MIN."""
+    found = {(m[1], m[2]) for n in names if (m := _LIVE_VECTOR.fullmatch(n))}
+    return [[f"{stem}{a}{suffix}" for a in AXES] for stem, suffix in sorted(found)]
 
 
 def needs_reboot(name: str) -> bool:
@@ -303,6 +318,7 @@ class PX4:
     unlisted: dict[str, tuple[str, ...]] = {}  # PX4 lists every parameter it has
     level_trim_names = ()  # SENS_BOARD_X/Y_OFF level the board inside the sensor chain (hold_board)
     rules = RULES
+    live_reload_min = LIVE_RELOAD_MIN
 
     offset_names = staticmethod(offset_names)
     scale_names = staticmethod(scale_names)
@@ -316,6 +332,7 @@ class PX4:
     neutral = staticmethod(neutral)
     needs_reboot = staticmethod(needs_reboot)
     reboot_settles = staticmethod(reboot_settles)
+    live_vectors = staticmethod(live_vectors)
     prearm_problems = staticmethod(prearm_problems)
     save_commands = staticmethod(save_commands)
     learner_notes = staticmethod(learner_notes)

@@ -112,6 +112,43 @@ def _post_steps(vehicle: Vehicle, ap: Autopilot, changed: list[str]) -> list[str
     return done
 
 
+#: a live-reloaded vector is moved by this many times the firmware's threshold and back (more than 2 is needed)
+LIVE_NUDGE = 3.0
+#: FC seconds the firmware is given to reload a nudged vector before it is set back
+RELOAD_FC_S = 0.05
+
+
+def _reload_live(vehicle: Vehicle, ap: Autopilot, values: Mapping[str, float]) -> list[str]:
+    """Make the firmware use the values just set in every vector it reloads live only when it moves by more than
+    ``ap.live_reload_min`` (PX4 kept a 7 mrad/s gyro offset upload out of its gyro while the parameters read
+    back as uploaded): one entry is set LIVE_NUDGE thresholds away, the firmware reloads, then it is set back.
+    Whatever the firmware held, one of the two reloads moves the vector by more than the threshold and the
+    last leaves it at the values. Returns the names nudged."""
+    nudged = []
+    for vector in ap.live_vectors(list(values)):
+        name = next(n for n in vector if n in values)
+        step = LIVE_NUDGE * ap.live_reload_min
+        vehicle.params.set(name, values[name] - step if values[name] > 0 else values[name] + step)
+        _fc_time_passes(vehicle, RELOAD_FC_S)
+        vehicle.params.set(name, values[name])
+        _fc_time_passes(vehicle, RELOAD_FC_S)
+        nudged.append(name)
+    return nudged
+
+
+def _fc_time_passes(vehicle: Vehicle, seconds: float, tries: int = 20) -> None:
+    """Wait until the FC's own clock moved on by ``seconds`` (its sensor tasks ran and reloaded), asking its
+    SYSTEM_TIME; without an answer (a vehicle that has no SYSTEM_TIME) it goes on after ``tries`` requests."""
+    boot_time = getattr(vehicle, "boot_time", None)
+    if boot_time is None:
+        return
+    start = boot_time(wait=1.0)
+    for _ in range(tries):
+        now = boot_time(wait=1.0)
+        if start is None or now is None or now >= start + seconds or now < start:
+            return
+
+
 def _read_back(vehicle: Vehicle, expected: Mapping[str, float]) -> None:
     types = vehicle.params.types
     got = (
@@ -167,6 +204,8 @@ def upload(
             vehicle.params.set(name, value)
             if on_progress is not None:
                 on_progress(name, value)
+        stage = "making the firmware reload them"
+        _reload_live(vehicle, ap, changes)
         stage = "in the post-steps"
         steps = [] if neutral else _post_steps(vehicle, ap, list(changes))
         rebooted = any(ap.needs_reboot(n) for n in changes)
@@ -237,6 +276,7 @@ def _put_back(vehicle: Vehicle, values: Mapping[str, float], timeout: float) -> 
                 raise
             continue
         del pending[name]
+    _reload_live(vehicle, ap, values)
     expected = dict(values)
     if any(ap.needs_reboot(n) for n in values):
         try:

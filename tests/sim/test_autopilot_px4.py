@@ -116,3 +116,47 @@ def test_px4_learns_the_gyro_offsets_itself_after_standing_still(tmp_path):
         param_set(conn, "CAL_GYRO0_XOFF", 0.025, REAL32)  # within 0.01 rad/s of the still mean: kept
         assert wait_for(conn, "PARAM_VALUE", lambda m: m.param_id == "CAL_GYRO0_XOFF", timeout=6.0) is None
         assert param_read(conn, "CAL_GYRO0_XOFF").param_value == pytest.approx(0.025, abs=1e-6)
+
+
+def gyro_x(conn) -> float:
+    """SCALED_IMU's x gyro at rest, mrad/s (the ideal truth reads 0 there: what is left is -CAL_GYRO0_XOFF)."""
+    return float(settled(conn, "SCALED_IMU").xgyro)
+
+
+def test_a_calibration_vector_reloads_live_only_when_it_moves_by_more_than_pxs_threshold(px4):
+    """sensor_calibration's setters (Gyroscope::set_offset): a CAL_GYRO0 vector within 0.01 rad/s of the one
+    in force stays out of the gyro, though the parameters read back as set (PX4 SITL, issue 19)."""
+    _, conn = px4
+    param_set(conn, "CAL_GYRO0_XOFF", 0.005, REAL32)
+    assert param_read(conn, "CAL_GYRO0_XOFF").param_value == pytest.approx(0.005)
+    assert gyro_x(conn) == 0  # kept: the vector moved by 5 mrad/s
+    param_set(conn, "CAL_GYRO0_XOFF", 0.05, REAL32)
+    assert gyro_x(conn) == pytest.approx(-50, abs=1)
+    param_set(conn, "CAL_GYRO0_XOFF", 0.045, REAL32)
+    assert gyro_x(conn) == pytest.approx(-50, abs=1)  # kept again
+    param_set(conn, "CAL_GYRO0_XOFF", 0.0, REAL32)
+    assert gyro_x(conn) == 0
+
+
+def test_mavcals_upload_and_restore_make_a_small_gyro_offset_change_act(tmp_path):
+    """What mavcal uploads (and restores) is what the gyro then uses, even a change below PX4's 0.01 rad/s live
+    reload threshold: on PX4 SITL a 7 mrad/s CAL_GYRO0 upload read back right but never acted, so the verdict
+    saw a 0.6 deg heading lag after the upload and called it a mapping mismatch (issue 19)."""
+    from mavcal.mavlink_bridge import connect as mavcal_connect
+    from mavcal.params.upload import restore, upload
+
+    with run_bench(truth=write_truth(tmp_path, Truth.ideal()), speedup=SPEEDUP, flavour="px4") as bench:
+        offsets = {"CAL_GYRO0_XOFF": -0.004, "CAL_GYRO0_YOFF": 0.003, "CAL_GYRO0_ZOFF": 0.005}
+        with mavcal_connect(bench.fc, timeout=30) as vehicle:
+            report = upload(vehicle, offsets, tmp_path / "session")
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_SCALED_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        msg = settled(conn, "SCALED_IMU")
+        assert [msg.xgyro, msg.ygyro, msg.zgyro] == pytest.approx([4, -3, -5], abs=1)  # -offset, truncated mrad/s
+        conn.close()
+        with mavcal_connect(bench.fc, timeout=30) as vehicle:
+            restore(vehicle, report.backup)
+        conn = connect(bench)
+        assert set_rate(conn, mavlink.MAVLINK_MSG_ID_SCALED_IMU, 50) == mavlink.MAV_RESULT_ACCEPTED
+        msg = settled(conn, "SCALED_IMU")
+        assert (msg.xgyro, msg.ygyro, msg.zgyro) == (0, 0, 0)
