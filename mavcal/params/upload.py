@@ -116,6 +116,7 @@ def _post_steps(vehicle: Vehicle, ap: Autopilot, changed: list[str]) -> list[str
 LIVE_NUDGE = 3.0
 #: FC seconds the firmware is given to reload a nudged vector before it is set back
 RELOAD_FC_S = 0.05
+POLL_S = 0.02  #: host s between two SYSTEM_TIME requests while waiting for the FC's clock
 
 
 def _reload_live(vehicle: Vehicle, ap: Autopilot, values: Mapping[str, float]) -> list[str]:
@@ -136,16 +137,19 @@ def _reload_live(vehicle: Vehicle, ap: Autopilot, values: Mapping[str, float]) -
     return nudged
 
 
-def _fc_time_passes(vehicle: Vehicle, seconds: float, tries: int = 20) -> None:
+def _fc_time_passes(vehicle: Vehicle, seconds: float, timeout: float = 5.0) -> None:
     """Wait until the FC's own clock moved on by ``seconds`` (its sensor tasks ran and reloaded), asking its
-    SYSTEM_TIME; without an answer (a vehicle that has no SYSTEM_TIME) it goes on after ``tries`` requests."""
+    SYSTEM_TIME every POLL_S (asked back to back, PX4 SITL's lockstep clock moved 36 ms in 0.6 s, and a nudge
+    set back that fast never reached the gyro); goes on after ``timeout`` s without an answer."""
     boot_time = getattr(vehicle, "boot_time", None)
     if boot_time is None:
         return
+    deadline = time.monotonic() + timeout
     start = boot_time(wait=1.0)
-    for _ in range(tries):
+    while start is not None and time.monotonic() < deadline:
+        time.sleep(POLL_S)
         now = boot_time(wait=1.0)
-        if start is None or now is None or now >= start + seconds or now < start:
+        if now is None or now >= start + seconds or now < start:
             return
 
 
