@@ -429,6 +429,7 @@ class ArduPilot:
     level_trim_names = ("AHRS_TRIM_X", "AHRS_TRIM_Y")  # rad, at the AHRS level: no stream carries them
     rules = RULES
     live_reload_min = 0.0  # every value it takes acts (at once or after the reboot the upload makes)
+    live_reload_s = 0.0
 
     offset_names = staticmethod(offset_names)
     scale_names = staticmethod(scale_names)

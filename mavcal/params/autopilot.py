@@ -41,6 +41,7 @@ class Autopilot(Protocol):
     rules: list[Rule]  #: documented ranges and sanity limits
     #: a vector of :meth:`live_vectors` the running firmware takes only if it moved by more than this (0: none)
     live_reload_min: float
+    live_reload_s: float  #: ... and looks at parameter changes at most this often (FC s)
 
     # -- names and instances --------------------------------------------------------------
     def offset_names(self, sensor: str, i: int) -> list[str]: ...

@@ -54,6 +54,9 @@ _STEM = {"acc": "CAL_ACC", "gyro": "CAL_GYRO", "mag": "CAL_MAG"}
 #: vector only when it differs from the one in force by more than this, or at boot (which PX4 SITL refuses):
 #: PX4 SITL kept a 7 mrad/s CAL_GYRO0_*OFF upload out of its gyro, the parameters read back as uploaded (issue 19)
 LIVE_RELOAD_MIN = 0.01
+#: ... and VehicleIMU / VehicleMagnetometer look at parameter_update at most once a second (a
+#: uORB::SubscriptionInterval of 1 s): a nudge set back 84 ms later never reached the gyro on PX4 SITL
+LIVE_RELOAD_S = 1.0
 _LIVE_VECTOR = re.compile(r"(CAL_(?:ACC|GYRO|MAG)\d_)[XYZ](OFF|SCALE|ODIAG)")
 
 
@@ -319,6 +322,7 @@ class PX4:
     level_trim_names = ()  # SENS_BOARD_X/Y_OFF level the board inside the sensor chain (hold_board)
     rules = RULES
     live_reload_min = LIVE_RELOAD_MIN
+    live_reload_s = LIVE_RELOAD_S
 
     offset_names = staticmethod(offset_names)
     scale_names = staticmethod(scale_names)

@@ -114,33 +114,35 @@ def _post_steps(vehicle: Vehicle, ap: Autopilot, changed: list[str]) -> list[str
 
 #: a live-reloaded vector is moved by this many times the firmware's threshold and back (more than 2 is needed)
 LIVE_NUDGE = 3.0
-#: FC seconds the firmware is given to reload a nudged vector before it is set back
-RELOAD_FC_S = 0.05
-POLL_S = 0.02  #: host s between two SYSTEM_TIME requests while waiting for the FC's clock
+#: the FC's clock must move on by this many of its parameter-check periods before a nudge is set back
+RELOAD_MARGIN = 1.2
+POLL_S = 0.05  #: host s between two SYSTEM_TIME requests while waiting for the FC's clock
 
 
 def _reload_live(vehicle: Vehicle, ap: Autopilot, values: Mapping[str, float]) -> list[str]:
     """Make the firmware use the values just set in every vector it reloads live only when it moves by more than
     ``ap.live_reload_min`` (PX4 kept a 7 mrad/s gyro offset upload out of its gyro while the parameters read
-    back as uploaded): one entry is set LIVE_NUDGE thresholds away, the firmware reloads, then it is set back.
-    Whatever the firmware held, one of the two reloads moves the vector by more than the threshold and the
-    last leaves it at the values. Returns the names nudged."""
-    nudged = []
-    for vector in ap.live_vectors(list(values)):
-        name = next(n for n in vector if n in values)
-        step = LIVE_NUDGE * ap.live_reload_min
+    back as uploaded): one entry of each is set LIVE_NUDGE thresholds away, the firmware given time to see it
+    (it looks at parameter changes once per ``ap.live_reload_s``), then set back and the firmware given time
+    again. Whatever the firmware held, one of the two reloads moves each vector by more than the threshold and
+    the last leaves it at the values. Returns the names nudged."""
+    names = [next(n for n in vector if n in values) for vector in ap.live_vectors(list(values))]
+    if not names:
+        return []
+    step = LIVE_NUDGE * ap.live_reload_min
+    for name in names:
         vehicle.params.set(name, values[name] - step if values[name] > 0 else values[name] + step)
-        _fc_time_passes(vehicle, RELOAD_FC_S)
+    _fc_time_passes(vehicle, RELOAD_MARGIN * ap.live_reload_s)
+    for name in names:
         vehicle.params.set(name, values[name])
-        _fc_time_passes(vehicle, RELOAD_FC_S)
-        nudged.append(name)
-    return nudged
+    _fc_time_passes(vehicle, RELOAD_MARGIN * ap.live_reload_s)
+    return names
 
 
-def _fc_time_passes(vehicle: Vehicle, seconds: float, timeout: float = 5.0) -> None:
+def _fc_time_passes(vehicle: Vehicle, seconds: float, timeout: float = 10.0) -> None:
     """Wait until the FC's own clock moved on by ``seconds`` (its sensor tasks ran and reloaded), asking its
-    SYSTEM_TIME every POLL_S (asked back to back, PX4 SITL's lockstep clock moved 36 ms in 0.6 s, and a nudge
-    set back that fast never reached the gyro); goes on after ``timeout`` s without an answer."""
+    SYSTEM_TIME every POLL_S (asked back to back, PX4 SITL's lockstep clock moved 36 ms in 0.6 s); goes on
+    after ``timeout`` host s (the FC's clock stalled: the read-back and the verdict still judge the result)."""
     boot_time = getattr(vehicle, "boot_time", None)
     if boot_time is None:
         return
@@ -149,7 +151,7 @@ def _fc_time_passes(vehicle: Vehicle, seconds: float, timeout: float = 5.0) -> N
     while start is not None and time.monotonic() < deadline:
         time.sleep(POLL_S)
         now = boot_time(wait=1.0)
-        if now is None or now >= start + seconds or now < start:
+        if now is not None and (now >= start + seconds or now < start):  # (or it rebooted)
             return
 
 

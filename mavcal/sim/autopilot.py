@@ -188,6 +188,7 @@ class Autopilot:
         ts = np.arange(k0, k1) * self.dt
         if self.t_boot > ts[-1]:  # powered off (rebooting): nothing runs
             return
+        self.fw.tick(float(ts[0]))
         r_be, omega, ring = self.plate(ts)
         raws = [m.sample(r_be, omega) for m in self.imus]
         if self.gyro_cal is not None:

@@ -86,6 +86,9 @@ class Firmware:
     def parameters_changed(self) -> None:
         """A parameter was set (over the link or by an onboard learner): reload what the firmware reloads."""
 
+    def tick(self, t: float) -> None:
+        """The sensor tasks run at FC time ``t`` (before a batch of samples is corrected)."""
+
     def listed(self) -> list[str]:
         """The parameters PARAM_REQUEST_LIST sends, in order (their positions are the indices)."""
         return [d.name for d in self.params.defs]
@@ -360,6 +363,9 @@ class ArduPilot(Firmware):
 #: more than this (Gyroscope::set_offset 0.01 rad/s; Accelerometer offset/scale, Magnetometer scale/offdiagonal
 #: 0.01; Magnetometer offset 0.005 gauss in PX4 main: the larger is emulated), or when none was loaded yet (boot)
 LIVE_RELOAD_MIN = 0.01
+#: ... and they look at parameter_update at most once a second (VehicleIMU, VehicleMagnetometer: a
+#: uORB::SubscriptionInterval of 1 s): on PX4 SITL a value set and set back 84 ms later never reached the gyro
+PARAM_CHECK_S = 1.0
 _LIVE_VECTORS = {"ACC": ("OFF", "SCALE"), "GYRO": ("OFF",), "MAG": ("OFF", "SCALE", "ODIAG")}
 
 
@@ -425,9 +431,19 @@ class Px4(Firmware):
     def on_boot(self) -> None:
         """Every CAL_* vector loaded, whatever its size."""
         self._in_force: dict[tuple[str, str], np.ndarray] = {}
-        self.parameters_changed(boot=True)
+        self._reload(boot=True)
+        self._changed, self._checked = False, -math.inf
 
-    def parameters_changed(self, boot: bool = False) -> None:
+    def parameters_changed(self) -> None:
+        self._changed = True
+
+    def tick(self, t: float) -> None:
+        """A parameter change is seen at the first sensor cycle PARAM_CHECK_S after the last one seen."""
+        if self._changed and t >= self._checked + PARAM_CHECK_S:
+            self._reload()
+            self._changed, self._checked = False, t
+
+    def _reload(self, boot: bool = False) -> None:
         """ParametersUpdate of each sensor's calibration: a vector that moved by LIVE_RELOAD_MIN or less stays."""
         for kind, suffixes in _LIVE_VECTORS.items():
             for n in range(self.SLOTS):

@@ -78,12 +78,38 @@ def test_ardupilot_ignores_unknown_names_and_non_finite_values(ap):
 def test_px4_uses_a_calibration_slot_only_for_its_device_id():
     fw = Px4(Truth.ideal(), None)
     fw.handle_set("CAL_ACC0_XOFF", f32(0.2), REAL32)
+    fw.tick(0.0)  # the sensor task's next cycle reloads it
     x = np.array([[1.0, 2.0, -9.0]])
     assert fw.correct_accel(0, x)[0] == pytest.approx([0.8, 2.0, -9.0])
     fw.handle_set("CAL_ACC0_ID", struct.pack("<i", 12345), INT32)
     assert fw.correct_accel(0, x)[0] == pytest.approx([1.0, 2.0, -9.0])  # no slot matches: uncalibrated
     value, ptype = fw.wire_value("CAL_ACC0_ID")
     assert ptype == INT32 and struct.unpack("<i", struct.pack("<f", value))[0] == 12345
+
+
+def test_px4_reloads_a_calibration_vector_once_a_second_and_only_when_it_moves_by_more_than_0_01():
+    """sensor_calibration's setters and VehicleIMU's 1 s parameter_update interval, as PX4 SITL showed (issue 19):
+    a 7 mrad/s gyro offset change never acted, nor a nudge set back 84 ms later."""
+    fw = Px4(Truth.ideal(), None)
+    still = np.zeros((1, 3))
+
+    def put(name: str, value: float, t: float) -> None:
+        fw.handle_set(name, f32(value), REAL32)
+        fw.tick(t)
+
+    put("CAL_GYRO0_XOFF", 0.007, 0.0)
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([0.0, 0.0, 0.0])  # moved by 0.007: kept
+    put("CAL_GYRO0_XOFF", 0.04, 0.5)  # seen, but only 1 s after the last change seen
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([0.0, 0.0, 0.0])
+    put("CAL_GYRO0_XOFF", 0.007, 0.584)  # set back before that: the nudge never acted
+    fw.tick(1.0)
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([0.0, 0.0, 0.0])
+    put("CAL_GYRO0_XOFF", 0.04, 2.5)  # seen at once: the last change seen is older than 1 s
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([-0.04, 0.0, 0.0])
+    put("CAL_GYRO0_XOFF", 0.007, 2.6)  # set back: seen 1 s after the nudge, and it acts (moved by 0.033)
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([-0.04, 0.0, 0.0])
+    fw.tick(3.5)
+    assert fw.correct_gyro(0, still)[0] == pytest.approx([-0.007, 0.0, 0.0], abs=1e-7)
 
 
 def test_params_persist_in_the_state_dir(tmp_path):
