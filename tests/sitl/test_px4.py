@@ -28,11 +28,10 @@ FULL_FIT_LIMITS = (0.2, 0.5)  #: deg RMS, deg max over the 18 verify maneuvers
 KNOWN = {
     ("fit", "big-errors"): "gyro0 K[1][1] 3.3 sigma: the gyro scale's sigma is too small on PX4 SITL",
     ("fit", "small-errors-imperfect-rig"): "gyro0 K[0][0] 3.5 sigma: the gyro scale's sigma is too small on PX4 SITL",
-    ("ekf", "small-errors-imperfect-rig"): "0.40 deg RMS: the rig truth's 0.35 deg joint zeros are not self-calibrated",
 }
-#: a known wrong verdict: with the rig truth's joint zeros and backlash the mapping check read 0.36 deg RMS on
-#: pitch +30 where it predicted 0.05 (exit 8, restored) in two runs of three; any other failure still fails
-KNOWN_EXIT = {"small-errors-imperfect-rig": (8, "mapping check misled by the rig truth's joint errors")}
+#: a known wrong verdict: exit code and reason per case (none left: the imperfect rig's exit 8 "mapping mismatch"
+#: was PX4 keeping a 7 mrad/s gyro offset upload out of its gyro, notes/issue-19.md fifth session)
+KNOWN_EXIT: dict[str, tuple[int, str]] = {}
 CASES = {
     "example": ("example_truth.json", None),
     "big-errors": (HERE / "truths" / "px4_big_errors.json", None),
