@@ -81,7 +81,7 @@ def make_truth(seed: int) -> Truth:
 def true_rig(truth: Truth) -> np.ndarray:
     """The truth's rig on the model's parameters: the five geometric ones by fitting the rig model to the bench's
     own kinematics (plus the unobservable mounting and heading rotations) over joint readings all around, then
-    the roll and pitch joints' backlash as the truth file states it."""
+    each joint's backlash as the truth file states it."""
     joints = [truth.rig[n] for n in ("roll", "pitch", "yaw")]
     axes = [joint_axis(i, j["axis_error_rad"]) for i, j in enumerate(joints)]
     offsets = np.radians([j["offset_steps"] * STEP_DEG * j["direction"] for j in joints])
@@ -106,7 +106,7 @@ def true_rig(truth: Truth) -> np.ndarray:
         )
 
     geometry = least_squares(residuals, np.zeros(9), xtol=1e-14, ftol=1e-14).x[:5]
-    return np.concatenate([geometry, np.radians([joints[0]["backlash_deg"], joints[1]["backlash_deg"]])])
+    return np.concatenate([geometry, np.radians([j["backlash_deg"] for j in joints])])
 
 
 def affine(truth: Truth, sensor: str, instance: int) -> Affine3 | None:

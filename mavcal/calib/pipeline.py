@@ -5,8 +5,9 @@ The session, `mavcal fit`, the tests and bench/accuracy.py all call :func:`fit_r
 no second path. Per sensor: accelerometer by the hybrid fit (shape from |f| = g, rotation from the rig),
 gyroscope from the rig's single-joint rotations in the accelerometer's frame, compass with the rig on its
 still poses (or on every sample of a sweep). Before that the rig calibrates itself: its five observable
-errors (base tilt, pitch zero, two ring axis errors: mavcal.calib.rig_model) are estimated from the primary
-accelerometer's poses and every sensor is fitted against the attitudes they give. A secondary sensor that
+errors (base tilt, pitch zero, two ring axis errors, the roll and pitch gear play: mavcal.calib.rig_model)
+are estimated from the primary accelerometer's poses, the yaw joint's gear play from the primary gyro's
+turns, and every sensor is fitted against the attitudes they give. A secondary sensor that
 cannot be fitted, or whose fit the chi-square says is wrong, is left as it is with a warning; the primary
 one failing is a FitQualityError.
 """
@@ -22,7 +23,7 @@ from mavcal.calib.accel import fit_accel_hybrid, fit_accel_regression
 from mavcal.calib.gyro import fit_gyro, fit_gyro_bias
 from mavcal.calib.mag import fit_mag
 from mavcal.calib.results import CalibrationFit, SensorFit
-from mavcal.calib.rig_model import RigGeometry, estimate_geometry
+from mavcal.calib.rig_model import RigGeometry, estimate_geometry, estimate_yaw_play
 from mavcal.calib.segments import Motion, StaticPose, find_motions, find_statics, sweep_samples
 from mavcal.conventions.frames import G0
 from mavcal.errors import FitQualityError, MavcalError
@@ -125,9 +126,15 @@ def _self_calibrate(recording: Recording, policy: FitPolicy) -> tuple[RigGeometr
     do not depend on the rig, only its rotation does)."""
     try:
         nominal = _fit_one(recording, ("acc", 0), None, policy, None)
-        return estimate_geometry(recording.statics(("acc", 0)), nominal, level_pitch=policy.level_pitch), None
+        geometry = estimate_geometry(recording.statics(("acc", 0)), nominal, level_pitch=policy.level_pitch)
     except (MavcalError, ValueError, np.linalg.LinAlgError) as exc:
         return None, f"rig not self-calibrated, nominal rig assumed: {exc}"
+    if ("gyro", 0) not in recording.series:
+        return geometry, None
+    try:
+        return estimate_yaw_play(geometry, recording.statics(("gyro", 0)), recording.motions(0)), None
+    except (MavcalError, ValueError, np.linalg.LinAlgError) as exc:
+        return geometry, f"the rig's yaw gear play not estimated, 0 assumed: {exc}"
 
 
 def _fit_one(

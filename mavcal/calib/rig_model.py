@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import polar
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize_scalar
 from scipy.spatial.transform import Rotation
 
+from mavcal.calib.gyro import fit_gyro
 from mavcal.calib.results import SensorFit, jsonable
 from mavcal.calib.segments import Motion, StaticPose, last_move_signs
 from mavcal.calib.uncertainty import information_inverse, mad_outliers, numeric_jacobian
@@ -40,6 +41,7 @@ NAMES = (
     "roll_axis",
     "roll_backlash",
     "pitch_backlash",
+    "yaw_backlash",
 )
 #: Angle error of one encoder reading (4096 steps, uniform quantisation), rad.
 ENCODER_SIGMA = 2 * np.pi / 4096 / np.sqrt(12)
@@ -70,7 +72,7 @@ class RigGeometry:
         """Joint readings at rest with the gear play taken out (``approach``: the last move's sign per joint)."""
         if approach is None:
             return np.asarray(joints, float)
-        play = np.array([self.params[5], self.params[6], 0.0]) / 2
+        play = np.asarray(self.params[5:8], float) / 2
         return np.asarray(joints, float) - play * np.asarray(approach, float)
 
     def attitude(self, joints: np.ndarray, approach: np.ndarray | None = None) -> np.ndarray:
@@ -122,14 +124,14 @@ class RigGeometry:
         return jsonable(
             {
                 "model": "R_EB = T Rz(yaw) Rx(pitch_axis) Ry(pitch + pitch_zero) Rz(roll_axis) Rx(roll) D; "
-                "roll, pitch: reading - backlash/2 * sign(last move)",
+                "each joint: reading - backlash/2 * sign(last move)",
                 "estimated_deg": dict(zip(NAMES, np.rad2deg(self.params), strict=True)),
                 "sigma_deg": dict(zip(NAMES, np.rad2deg(self.sigma), strict=True)),
                 "chi2_red": self.chi2_red,
                 "n_poses": self.n_poses,
                 "rejected_poses": list(self.rejected),
-                "unobservable": "roll and yaw zeros: the sensors' mounting and the heading reference; the yaw "
-                "joint's backlash (the accelerometer cannot see it): not modelled",
+                "unobservable": "roll and yaw zeros: the sensors' mounting and the heading reference",
+                "yaw_backlash": "from the gyro's yaw turns (the accelerometer cannot see it), 0 without reversals",
             }
         )
 
@@ -156,6 +158,7 @@ def estimate_geometry(
     free = np.ones(3 + len(NAMES), bool)
     free[3 + 5] = bool(np.any(approach[:, 0] > 0) and np.any(approach[:, 0] < 0))
     free[3 + 6] = bool(np.any(approach[:, 1] > 0) and np.any(approach[:, 1] < 0))
+    free[3 + 7] = False  # gravity does not turn with the yaw joint: its play is the gyro's (estimate_yaw_play)
     levels = [level_pitch] if level_pitch is not None else []
     down = np.array([0.0, 0.0, -1.0])
     full = np.concatenate([Rotation.from_matrix(rot).as_rotvec(), np.zeros(len(NAMES))])
@@ -191,3 +194,48 @@ def estimate_geometry(
     full[free] = x
     rejected = tuple(sorted(set(range(len(poses))) - set(used.tolist())))
     return RigGeometry(full[3:], cov[3:, 3:], chi2, len(used), rejected)
+
+
+#: The largest yaw gear play searched, rad (an XL330 horn has about 0.3 deg; a worn one less than 1 deg).
+MAX_YAW_PLAY = np.deg2rad(1.0)
+
+
+def estimate_yaw_play(geometry: RigGeometry, statics: list[StaticPose], motions: list[Motion]) -> RigGeometry:
+    """The yaw joint's gear play from the gyro: a yaw turn that reverses the joint first takes up the play,
+    which the encoder counts and the gyro does not.
+
+    Turns of one size see the play exactly as a z scale error (play / 360 deg: 694 ppm for 0.25 deg), so the
+    fast plan ends each axis with a half turn. The play is the value that makes the gyro fit (fit_gyro, without
+    rejection) explain the turns best: its chi-square's minimum, the sigma from its curvature (inflated by the
+    reduced chi-square above 1). Without reversing yaw turns of two sizes it stays 0 with no sigma. Gravity
+    does not see it, so estimate_geometry leaves it out.
+    """
+    single = [m for m in motions if m.single_joint]
+    sizes = {
+        round(float(np.rad2deg(abs(m.joint_delta[2]))))
+        for m in single
+        if int(np.argmax(np.abs(m.joint_delta))) == 2
+        and m.approach_start is not None
+        and m.approach_end is not None
+        and m.approach_start[2] * m.approach_end[2] < 0
+    }
+    if len(sizes) < 2:
+        return geometry
+    poses = [geometry.pose(p) for p in statics]
+    dof = 3 * (len(poses) + len(single)) - 12
+
+    def with_play(play: float) -> RigGeometry:
+        return replace(geometry, params=np.concatenate([geometry.params[:7], [play]]))
+
+    def chi2(play: float) -> float:
+        g = with_play(play)
+        return fit_gyro(poses, [g.motion(m) for m in single], reject=False).chi2_red * dof
+
+    best = minimize_scalar(chi2, bounds=(0.0, MAX_YAW_PLAY), method="bounded", options={"xatol": 1e-7})
+    play, h = float(best.x), np.deg2rad(0.01)
+    at = max(play, h)  # the turns are linear in the play: its chi-square is a parabola, one curvature everywhere
+    curvature = (chi2(at + h) - 2 * chi2(at) + chi2(at - h)) / h**2
+    variance = 2.0 / curvature * max(1.0, best.fun / dof) if curvature > 0 else np.inf
+    cov = geometry.cov.copy()
+    cov[7, 7] = variance
+    return replace(with_play(play), cov=cov)

@@ -208,10 +208,10 @@ STILL_HOLD_SAMPLES = 12000
 
 
 def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0) -> Plan:
-    """Ours: 14 static poses (faces and corners of a cube, yaw spread), whole-turn rotations about each body
-    axis at three rates in both directions, each ending still. The compass is fitted on the still poses
-    (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is interpolated
-    between servo polls) and cost 56 s of rig time. ``still_hold_samples`` > 0 opens the plan with a still
+    """Ours: 14 static poses (faces and corners of a cube, yaw spread), rotations about each body axis at three
+    rates in both directions (a whole turn each way, then a half turn), each ending still. The compass is fitted
+    on the still poses (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is
+    interpolated between servo polls) and cost 56 s of rig time. ``still_hold_samples`` > 0 opens the plan with a still
     hold at level that long, for the noise (Allan deviation) rather than the fit."""
     corner = np.rad2deg(np.arctan(1 / np.sqrt(2)))  # pitch that puts gravity on a cube diagonal
     faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
@@ -220,13 +220,17 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0) -> Plan:
     segs: list[Segment] = [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
     segs += [StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)]
     short = 50  # enough still samples left after trimming the servos' settling and the low-pass lag
-    rates = (90.0, 180.0, 120.0)
+    # three turns per axis, each reversing the joint: whole turns both ways, then a half turn. A reversing turn
+    # is short of its encoder count by the joint's gear play; with turns of one size that is exactly a scale
+    # error (play / 360 deg), with two sizes the gyro's scale and the play part (rig_model.estimate_yaw_play)
+    turns = ((90.0, 360.0), (180.0, -360.0), (120.0, 180.0))
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
         segs.append(StaticPose(start, short))
-        for k, rate in enumerate(rates):  # a still pose after each turn: single-joint motions integrate exactly
-            end = start if k % 2 == 1 else tuple(np.add(start, np.deg2rad(360.0) * (np.array(AXES) == axis)))
-            segs += [Rotation(axis, rate, 360.0 * (-1) ** k), StaticPose(end, short)]
+        at = np.array(start)
+        for rate, angle in turns:  # a still pose after each turn: single-joint motions integrate exactly
+            at = at + np.deg2rad(angle) * (np.array(AXES) == axis)
+            segs += [Rotation(axis, rate, angle), StaticPose(tuple(float(v) for v in at), short)]
     segs.append(StaticPose(LEVEL, short))
     return Plan("fast-hold" if still_hold_samples > 0 else "fast", tuple(segs))
 

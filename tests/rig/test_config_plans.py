@@ -132,7 +132,9 @@ def test_named_plans_shape_and_limits():
     gravity = np.array([[np.sin(s.euler[1]), -np.sin(s.euler[0]) * np.cos(s.euler[1])] for s in statics])
     assert np.sum(np.abs(gravity).max(axis=1) > 0.3) >= 8  # not only the 6 axis-aligned poses
     rotations = [s for s in fast.segments if isinstance(s, pl.Rotation)]
-    assert {abs(s.angle_deg) for s in rotations} == {360.0} and {np.sign(s.angle_deg) for s in rotations} == {1, -1}
+    assert {np.sign(s.angle_deg) for s in rotations} == {1, -1}
+    # turns both ways in two sizes: the gear play is then no scale error (rig_model.estimate_yaw_play)
+    assert {abs(s.angle_deg) for s in rotations} == {180.0, 360.0}
     assert not any(isinstance(s, pl.Sweep) for s in fast.segments)  # the compass is fitted on still poses
     verify = pl.verify_plan()
     assert len(verify.segments) == 1 + 2 * 9 * 2
