@@ -4,9 +4,9 @@ The session, `mavcal fit`, the tests and bench/accuracy.py all call :func:`fit_r
 :class:`Recording` (raw series, the rig log, the still poses found once) and a :class:`FitPolicy`; there is
 no second path. Per sensor: accelerometer by the hybrid fit (shape from |f| = g, rotation from the rig),
 gyroscope from the rig's single-joint rotations in the accelerometer's frame, compass with the rig on its
-still poses (or on every sample of a sweep). Before that the rig calibrates itself: its five observable
-errors (base tilt, pitch zero, two ring axis errors, the roll and pitch gear play: mavcal.calib.rig_model)
-are estimated from the primary accelerometer's poses, the yaw joint's gear play from the primary gyro's
+still poses (or on every sample of a sweep). Before that the rig calibrates itself: its observable errors
+(base tilt, pitch zero, two ring axis errors, the roll and pitch gear play: mavcal.calib.rig_model) are
+estimated from the primary accelerometer's poses, the yaw joint's gear play from the primary gyro's
 turns, and every sensor is fitted against the attitudes they give. A secondary sensor that
 cannot be fitted, or whose fit the chi-square says is wrong, is left as it is with a warning; the primary
 one failing is a FitQualityError.

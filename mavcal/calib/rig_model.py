@@ -1,4 +1,5 @@
-"""The rig's own errors, estimated from the accelerometer's still poses: what the data can see of them.
+"""The rig's own errors, estimated from the accelerometer's still poses (the yaw joint's gear play from the
+gyro's turns, :func:`estimate_yaw_play`): what the data can see of them.
 
 A three-servo gimbal built with small errors has the attitude
 ``R_EB = T · Rz(yaw) · Rx(e1) · Ry(pitch + z_p) · Rz(e2) · Rx(roll) · D`` (the ideal 3-2-1 chain with

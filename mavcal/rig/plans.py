@@ -220,9 +220,9 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0) -> Plan:
     segs: list[Segment] = [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
     segs += [StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)]
     short = 50  # enough still samples left after trimming the servos' settling and the low-pass lag
-    # three turns per axis, each reversing the joint: whole turns both ways, then a half turn. A reversing turn
-    # is short of its encoder count by the joint's gear play; with turns of one size that is exactly a scale
-    # error (play / 360 deg), with two sizes the gyro's scale and the play part (rig_model.estimate_yaw_play)
+    # three turns per axis, each back against the last: whole turns both ways, then a half turn. A reversing
+    # turn is short of its encoder count by the joint's gear play; with turns of one size that is exactly a
+    # scale error (play / 360 deg), with two sizes the gyro's scale and the play part (rig_model.estimate_yaw_play)
     turns = ((90.0, 360.0), (180.0, -360.0), (120.0, 180.0))
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
