@@ -199,6 +199,9 @@ def estimate_geometry(
 
 #: The largest yaw gear play searched, rad (an XL330 horn has about 0.3 deg; a worn one less than 1 deg).
 MAX_YAW_PLAY = np.deg2rad(1.0)
+#: Above this reduced chi-square the gyro fit's turns carry errors the rig model does not have, and a play
+#: fitted to them is no play (ArduCopter SITL's rig twin with backlash: 294-325; the bench 1.1-1.5, PX4 SITL < 0.1)
+MAX_PLAY_CHI2_RED = 10.0
 
 
 def estimate_yaw_play(geometry: RigGeometry, statics: list[StaticPose], motions: list[Motion]) -> RigGeometry:
@@ -208,8 +211,9 @@ def estimate_yaw_play(geometry: RigGeometry, statics: list[StaticPose], motions:
     Turns of one size see the play exactly as a z scale error (play / 360 deg: 694 ppm for 0.25 deg), so the
     fast plan ends each axis with a half turn. The play is the value that makes the gyro fit (fit_gyro, without
     rejection) explain the turns best: its chi-square's minimum, the sigma from its curvature (inflated by the
-    reduced chi-square above 1). Without reversing yaw turns of two sizes it stays 0 with no sigma. Gravity
-    does not see it, so estimate_geometry leaves it out.
+    reduced chi-square above 1). Without reversing yaw turns of two sizes it stays 0 with no sigma; turns that
+    fit no play (a reduced chi-square above MAX_PLAY_CHI2_RED, or the search's bound) are a FitQualityError.
+    Gravity does not see it, so estimate_geometry leaves it out.
     """
     single = [m for m in motions if m.single_joint]
     sizes = {
@@ -234,6 +238,11 @@ def estimate_yaw_play(geometry: RigGeometry, statics: list[StaticPose], motions:
 
     best = minimize_scalar(chi2, bounds=(0.0, MAX_YAW_PLAY), method="bounded", options={"xatol": 1e-7})
     play, h = float(best.x), np.deg2rad(0.01)
+    if best.fun / dof > MAX_PLAY_CHI2_RED or play > MAX_YAW_PLAY - h:
+        raise FitQualityError(
+            f"the gyro's yaw turns fit no gear play (reduced chi-square {best.fun / dof:.3g}, "
+            f"best play {np.rad2deg(play):.2f} deg of at most {np.rad2deg(MAX_YAW_PLAY):g})"
+        )
     at = max(play, h)  # the turns are linear in the play: its chi-square is a parabola, one curvature everywhere
     curvature = (chi2(at + h) - 2 * chi2(at) + chi2(at - h)) / h**2
     variance = 2.0 / curvature * max(1.0, best.fun / dof) if curvature > 0 else np.inf

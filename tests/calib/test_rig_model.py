@@ -136,3 +136,11 @@ def test_the_yaw_play_comes_from_reversing_turns_of_two_sizes_and_none_from_one_
     np.testing.assert_allclose(fit.K, np.linalg.inv(truth.A), atol=1e-6)  # the play is no scale error then
     statics, motions = _turns(truth, play, (360.0, -360.0, 360.0))  # one size: the play is a scale error
     assert estimate_yaw_play(RigGeometry(), statics, motions).params[7] == 0.0
+
+
+def test_turns_that_fit_no_gear_play_are_an_error_not_a_play():
+    """A 3 deg shortfall on every reversing yaw turn is beyond any gear play: no estimate pinned on the bound."""
+    truth = sy.draw_truth(np.random.default_rng(5), "gyro")
+    statics, motions = _turns(truth, np.deg2rad(3.0), (360.0, -360.0, 180.0))
+    with pytest.raises(FitQualityError, match="fit no gear play"):
+        estimate_yaw_play(RigGeometry(), statics, motions)
