@@ -61,11 +61,16 @@ class Motion:
     cov: np.ndarray  #: (3, 3) covariance of the mean rate integral/duration from sensor noise
     approach_start: np.ndarray | None = None  #: (3,) the start pose's approach (StaticPose.approach)
     approach_end: np.ndarray | None = None
+    #: (3,) rad, each joint's largest distance from its start on the way (None: the net ``joint_delta``)
+    excursion: np.ndarray | None = None
 
     @property
     def single_joint(self) -> bool:
-        """One joint moved (the others within SINGLE_JOINT_TOL): its body axis was fixed, ``rotation`` exact."""
-        return int(np.sum(np.abs(self.joint_delta) > SINGLE_JOINT_TOL)) == 1
+        """One joint moved (the others within SINGLE_JOINT_TOL all the way, not only at the end: a pose the
+        gyro's stream missed joins two moves, and a yaw turn out and back beside a roll move nets to zero):
+        its body axis was fixed, ``rotation`` exact."""
+        moved = self.joint_delta if self.excursion is None else self.excursion
+        return int(np.sum(np.abs(moved) > SINGLE_JOINT_TOL)) == 1
 
     @property
     def mean_rate(self) -> np.ndarray:
@@ -337,6 +342,7 @@ def find_motions(
                 cov=a.cov * a.n / sel.size,  # per-sample noise (with its correlation) of the pose before
                 approach_start=a.approach,
                 approach_end=b.approach,
+                excursion=np.max(np.abs(path - a.euler), axis=0),
             )
         )
     return motions

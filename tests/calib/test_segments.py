@@ -189,3 +189,16 @@ def test_a_secondary_fit_the_chi_square_rejects_is_left_alone_with_a_warning():
     assert any("acc1" in w and "not fitted" in w and "chi-square" in w for w in result.warnings)
     with pytest.raises(FitQualityError, match="acc 0.*chi-square"):
         fit_recording(Recording({("acc", 0): replace(knocked, instance=0)}, rig), FitPolicy(max_chi2_red=20.0))
+
+
+def test_a_yaw_turn_out_and_back_beside_a_roll_move_is_no_single_joint_motion():
+    """A pose the gyro's stream missed joins two moves (SCALED_IMU2 on the bench, CI 2026-12-18: chi-square 1.6e6,
+    gyro1 dropped): yaw out 180 deg, then roll 90 while yaw comes back. Net only roll moved; on the way yaw did."""
+    truths = {s: sy.draw_truth(np.random.default_rng(22), s) for s in ("acc", "gyro", "mag")}
+    steps = [("hold", 1.5), ("move", np.array([0.0, 0.0, np.pi]), 2.0)]
+    steps += [("move", np.array([np.pi / 2, 0.0, 0.0]), 2.0), ("hold", 1.5)]
+    t, e, r, seg = sy.trajectory(np.zeros(3), steps)
+    _, gyro, _, rig = sy.imu_recording(truths, t, e, r, seg, {}, None, None)
+    motions = find_motions(rig, gyro, find_statics(rig, gyro))
+    assert len(motions) == 1 and np.argmax(np.abs(motions[0].joint_delta)) == 0  # net: the roll joint alone
+    assert not motions[0].single_joint
