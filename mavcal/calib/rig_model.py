@@ -243,7 +243,7 @@ def estimate_yaw_play(geometry: RigGeometry, statics: list[StaticPose], motions:
             f"the gyro's yaw turns fit no gear play (reduced chi-square {best.fun / dof:.3g}, "
             f"best play {np.rad2deg(play):.2f} deg of at most {np.rad2deg(MAX_YAW_PLAY):g})"
         )
-    at = max(play, h)  # the turns are linear in the play: its chi-square is a parabola, one curvature everywhere
+    at = max(play, h)  # the turns' rotations are linear in the play: near its minimum the chi-square is a parabola
     curvature = (chi2(at + h) - 2 * chi2(at) + chi2(at - h)) / h**2
     variance = 2.0 / curvature * max(1.0, best.fun / dof) if curvature > 0 else np.inf
     cov = geometry.cov.copy()

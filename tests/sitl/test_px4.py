@@ -103,8 +103,8 @@ def test_full_fit_ekf_and_px4s_own_attitude(run, request):
     assert full["rms_deg"] <= FULL_FIT_LIMITS[0] and full["max_deg"] <= FULL_FIT_LIMITS[1], full
     # The verdict's own measure (worst-maneuver RMS), not the single worst sample: PX4's EKF2 was seen to step
     # its heading by EKF2_MAG_DECL (3.4 deg) while the rig stood still after a yaw move, 54 s into the after
-    # phase (CI, 2026-12-17: one maneuver 3.44 deg max, the other 17 under 0.5), an estimator event that no
-    # calibration causes or prevents.
+    # phase (CI, 2026-12-17: one maneuver 3.44 deg max, the other 17 under 0.5): an estimator event (its home
+    # and origin re-set at the upload), not a calibration error.
     before, after = verification["summary"]["autopilot_before"], verification["summary"]["autopilot_after"]
     assert after["rms_deg"] < before["rms_deg"], (before, after)
 
