@@ -177,8 +177,10 @@ def score(
 ) -> AttitudeCheck:
     """Score an attitude estimate (times on the FC's clock) on every maneuver after the first still pose.
 
-    Its heading is first shifted to the encoders' on that pose (an autopilot's yaw is magnetic, the rig's
-    yaw zero is not north); the EKF of :func:`check_attitude` is already aligned there.
+    Its heading is first shifted to the encoders' by one constant, the median difference over every still
+    instant of the phase (an autopilot's yaw is magnetic, the rig's yaw zero is not north; the EKF of
+    :func:`check_attitude` takes its field from the first pose's compass readings, whose noise would otherwise
+    stay in every maneuver: 0.27 deg RMS of yaw on a board with 4x an HMC5883L's noise).
     ``heading_per_maneuver``: the heading is aligned again on each maneuver's opening still time, for an
     estimator whose heading reference moves (ArduPilot's EKF3 drifted ~0.05 deg/s on SITL after
     converging, learning its compass and field states for minutes).
@@ -191,7 +193,9 @@ def score(
     dt = float(np.median(np.diff(t)))
     start = _start_pose(still, max(2, int(settings.min_still_s / dt)))
     est = estimate.copy()
-    est[:, 2] -= np.median(wrap(est[start, 2] - ref[start, 2]))
+    aligned = still & known
+    aligned[: start.start] = False
+    est[:, 2] -= np.median(wrap(est[aligned, 2] - ref[aligned, 2]))
     err = np.rad2deg(wrap(est - ref))
     excursion = wrap(ref - ref[start].mean(axis=0))
     away = np.max(np.abs(excursion), axis=1) > settings.min_excursion
@@ -209,7 +213,8 @@ def score(
         base = f"{AXES[axis]} {amp:+.0f} deg"
         count[base] = count.get(base, 0) + 1
         e_m = err[lo:hi][known[lo:hi]]
-        opening = np.arange(lo, b)[still[lo:b] & known[lo:b]]
+        first = start.start if k == 0 else lo  # the first maneuver opens on the start pose
+        opening = np.arange(first, b)[still[first:b] & known[first:b]]
         if heading_per_maneuver and opening.size:
             e_m = e_m.copy()
             e_m[:, 2] = np.rad2deg(wrap(np.deg2rad(e_m[:, 2] - np.median(err[opening, 2]))))

@@ -130,9 +130,9 @@ def test_score_per_maneuver_and_heading_alignment():
 
 
 def test_a_moving_heading_reference_is_aligned_per_maneuver_when_asked():
-    """An autopilot whose heading drifts 0.05 deg/s (EKF3 on SITL after converging): scored on the first pose
-    only the drift accumulates over the maneuvers; aligned on each maneuver's opening still time it is only
-    what drifts within one maneuver."""
+    """An autopilot whose heading drifts 0.05 deg/s (EKF3 on SITL after converging): scored with one heading
+    constant for the phase the drift stays (1.75 deg end to end, about +-0.9 deg around the median); aligned
+    on each maneuver's opening still time it is only what drifts within one maneuver."""
     t = np.arange(0, 40, 0.02)
     ref = np.zeros((len(t), 3))
     moving = np.zeros(len(t), bool)
@@ -144,9 +144,26 @@ def test_a_moving_heading_reference_is_aligned_per_maneuver_when_asked():
     est[:, 2] += np.radians(0.05) * t
     once = score(t, est, rig)
     each = score(t, est, rig, heading_per_maneuver=True)
-    assert once.maneuvers[-1].max_axis_deg[2] > 1.5  # 0.05 deg/s over 35 s
+    assert once.maneuvers[0].max_axis_deg[2] > 0.7 and once.maneuvers[-1].max_axis_deg[2] > 0.7
     assert max(m.max_axis_deg[2] for m in each.maneuvers) < 0.5  # at most 10 s since an opening still time
     assert each.maneuvers[0].rms_deg < once.maneuvers[-1].rms_deg
+
+
+def test_the_heading_constant_comes_from_every_still_instant_not_the_first_pose():
+    """The EKF's heading on its first pose carries that pose's compass noise (ten readings of a noisy board:
+    0.5 deg); one constant from every still instant leaves the maneuvers' yaw as it is."""
+    t = np.arange(0, 40, 0.02)
+    ref = np.zeros((len(t), 3))
+    moving = np.zeros(len(t), bool)
+    for start in (5, 15, 25, 35):
+        ref[(t > start) & (t < start + 3), 2] = np.radians(30)
+        moving |= (t > start) & (t < start + 3)
+    rig = RigLog(t, ref, np.zeros_like(ref), moving, np.zeros(len(t), int), t)
+    est = ref.copy()
+    est[t < 5, 2] += np.radians(0.5)
+    check = score(t, est, rig)
+    assert [m.name for m in check.maneuvers] == [f"yaw +30 deg #{k}" for k in (1, 2, 3, 4)]
+    assert max(m.max_deg for m in check.maneuvers) < 1e-9
 
 
 def test_instants_in_a_rig_log_gap_while_moving_are_marked_unknown_and_not_scored():
