@@ -13,7 +13,7 @@ its bundle is then scored against the truth file (which only this script and the
                five parameters by fitting the rig model to the bench's plate kinematics;
   attitude     worst-maneuver RMS / max of mavcal's EKF with the full fit and on the data as sent (before).
 
-Usage: python bench/accuracy.py [--truths 10] [--seed 100] [--speedup 5] [--load] [--out DIR]
+Usage: python bench/accuracy.py [--truths 10] [--seed 100] [--speedup 5] [--plan fast] [--load] [--out DIR]
 ``--load`` runs two busy loops beside the bench for the whole run (this machine has 2 cores).
 """
 
@@ -138,7 +138,7 @@ def score_sensor(fit: dict, true: Affine3, sensor: str) -> dict:
     }
 
 
-def run_truth(seed: int, out: Path, speedup: float) -> dict:
+def run_truth(seed: int, out: Path, speedup: float, plan: str) -> dict:
     truth = make_truth(seed)
     path = out / f"truth_{seed}.toml"
     path.write_text(truth.dumps())
@@ -154,6 +154,8 @@ def run_truth(seed: int, out: Path, speedup: float) -> dict:
             str(path),
             "--speedup",
             str(speedup),
+            "--plan",
+            plan,
             "--out",
             str(bundle),
             "--json",
@@ -291,6 +293,7 @@ def main() -> None:
     parser.add_argument("--load", action="store_true", help="two busy loops beside the bench")
     parser.add_argument("--speedup", type=float, default=5.0, help="bench speed-up (<= 5; less on a busy machine)")
     parser.add_argument("--out", type=Path, default=None, help="keep the truths and bundles here")
+    parser.add_argument("--plan", default="fast", help="the calibration plan (precise: 4 s holds for 4x noise)")
     parser.add_argument(
         "--rescore", nargs="+", metavar="BUNDLE=TRUTH", help="refit and score recorded sessions instead of running new"
     )
@@ -309,7 +312,7 @@ def main() -> None:
     rows = []
     try:
         for i in range(args.truths):
-            row = run_truth(args.seed + i, out, args.speedup)
+            row = run_truth(args.seed + i, out, args.speedup, args.plan)
             rows.append(row)
             print(json.dumps(row), flush=True)
     finally:

@@ -27,7 +27,8 @@ Plan file (TOML) that users write; angles in degrees, one ``[[segments]]`` table
 
 Named plans: ``paper`` (section III of the paper as written), ``fast`` (ours, the fewest segments that
 keep every parameter observable), ``fast-hold`` (``fast`` opening with a 2 min still hold at level: the
-report's Allan deviation, noise densities and bias instability), ``verify`` (the paper's section IV
+report's Allan deviation, noise densities and bias instability), ``precise`` (``fast``'s moves with 4 s holds:
+the still poses' noise-limited sigmas halve, for noisy boards), ``verify`` (the paper's section IV
 maneuvers, twice). Any plan file gets the same from a long static segment.
 """
 
@@ -207,32 +208,36 @@ def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
 STILL_HOLD_SAMPLES = 12000
 
 
-def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0) -> Plan:
+#: FC samples per pose of the precise plan: 4 s, and 1 s at the turn ends, at the 100 Hz IMU streams
+PRECISE_HOLD_SAMPLES = (400, 100)
+
+
+def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0, short_samples: int = 50, name: str = "") -> Plan:
     """Ours: 14 static poses (faces and corners of a cube, yaw spread), rotations about each body axis at three
     rates in both directions (a whole turn each way, then a half turn), each ending still. The compass is fitted
     on the still poses (26 over the sphere): a continuous sweep measured worse on the bench (its attitude is
     interpolated between servo polls) and cost 56 s of rig time. ``still_hold_samples`` > 0 opens the plan with a still
-    hold at level that long, for the noise (Allan deviation) rather than the fit."""
+    hold at level that long, for the noise (Allan deviation) rather than the fit. ``short_samples`` is the hold
+    at each turn's end (enough still samples left after trimming the servos' settling and the low-pass lag)."""
     corner = np.rad2deg(np.arctan(1 / np.sqrt(2)))  # pitch that puts gravity on a cube diagonal
     faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
     corners = [(r, s * corner) for r in (45, 135, -135, -45) for s in (1, -1)]
     yaws = (0, 90, 180, -90)
     segs: list[Segment] = [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
     segs += [StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)]
-    short = 50  # enough still samples left after trimming the servos' settling and the low-pass lag
     # three turns per axis, each back against the last: whole turns both ways, then a half turn. A reversing
     # turn is short of its encoder count by the joint's gear play; with turns of one size that is exactly a
     # scale error (play / 360 deg), with two sizes the gyro's scale and the play part (rig_model.estimate_yaw_play)
     turns = ((90.0, 360.0), (180.0, -360.0), (120.0, 180.0))
     # body x: the roll joint; body z: the yaw joint when level; body y: the yaw joint with the plate on its side
     for start, axis in ((_deg(-180, 0, 0), "roll"), (_deg(0, 0, -180), "yaw"), (_deg(90, 0, -180), "yaw")):
-        segs.append(StaticPose(start, short))
+        segs.append(StaticPose(start, short_samples))
         at = np.array(start)
         for rate, angle in turns:  # a still pose after each turn: single-joint motions integrate exactly
             at = at + np.deg2rad(angle) * (np.array(AXES) == axis)
-            segs += [Rotation(axis, rate, angle), StaticPose(tuple(float(v) for v in at), short)]
-    segs.append(StaticPose(LEVEL, short))
-    return Plan("fast-hold" if still_hold_samples > 0 else "fast", tuple(segs))
+            segs += [Rotation(axis, rate, angle), StaticPose(tuple(float(v) for v in at), short_samples)]
+    segs.append(StaticPose(LEVEL, short_samples))
+    return Plan(name or ("fast-hold" if still_hold_samples > 0 else "fast"), tuple(segs))
 
 
 def verify_plan(hold_samples: int = 100) -> Plan:
@@ -251,6 +256,7 @@ NAMED_PLANS = {
     "paper": paper_plan,
     "fast": fast_plan,
     "fast-hold": lambda: fast_plan(still_hold_samples=STILL_HOLD_SAMPLES),
+    "precise": lambda: fast_plan(*PRECISE_HOLD_SAMPLES[:1], short_samples=PRECISE_HOLD_SAMPLES[1], name="precise"),
     "verify": verify_plan,
 }
 

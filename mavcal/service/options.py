@@ -94,7 +94,8 @@ class CalibrateOptions:
     rig_config: Path | None = _option(help="rig config TOML (see README)", surfaces=("cli",), exclusive="rig")
     plan: str = _option(
         "fast",
-        help="fast (default), fast-hold (fast with a 2 min still hold for the noise), paper, or a plan file",
+        help="fast (default), precise (fast with 4 s holds: for noisy boards), fast-hold (fast with a 2 min still hold "
+        "for the noise), paper, or a plan file",
         surfaces=("cli", "api", "batch"),
     )
     autopilot: str = _option(

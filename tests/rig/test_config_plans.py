@@ -145,6 +145,13 @@ def test_named_plans_shape_and_limits():
     hold = pl.NAMED_PLANS["fast-hold"]()  # fast, opening with the 2 min still hold the report's Allan plots need
     assert hold.segments[0] == pl.StaticPose(pl.LEVEL, 12000) and hold.segments[1:] == fast.segments
     assert pl.rig_time(hold, cfg, 100) == pytest.approx(pl.rig_time(fast, cfg, 100) + 120.0)
+    precise = pl.NAMED_PLANS["precise"]()  # fast's moves, every hold 4x (the turn ends 2x): half the noise sigma
+    assert [type(s) for s in precise.segments] == [type(s) for s in fast.segments]
+    assert [s.samples for s in precise.segments if isinstance(s, pl.StaticPose)] == [
+        400 if s.samples == 100 else 100 for s in fast.segments if isinstance(s, pl.StaticPose)
+    ]
+    extra = 14 * 3.0 + 13 * 0.5  # 14 poses 3 s longer; 0.5 s more at each axis's start, its 3 turn ends, the last level
+    assert pl.rig_time(precise, cfg, 100) == pytest.approx(pl.rig_time(fast, cfg, 100) + extra)
 
 
 def test_fast_plan_keeps_accel_and_gyro_models_observable():
