@@ -7,8 +7,10 @@ sloppy rig with joint zeros up to 0.5 deg off, 0.25 deg of backlash per joint an
 its bundle is then scored against the truth file (which only this script and the tests read):
 
   per sensor   intrinsic error (ppm: the symmetric part S of K M = R S, minus I: scale and non-orthogonality,
-               the mounting rotation aside; the compass after the field intensity), bias error |K o + b|,
-               median and max |error| / sigma over the 12 parameters of K and b;
+               the mounting rotation aside; the compass after the field intensity), bias error |K o + b|
+               (an IMU's o as in force during the calibration phase: the truth's plus the mean of the
+               bias walk the bench drew, which it writes to fc.truth_log), median and max |error| / sigma
+               over the 12 parameters of K and b;
   rig          the self-calibrated errors (calibration.json "rig") against the truth's, mapped onto the same
                five parameters by fitting the rig model to the bench's plate kinematics;
   attitude     worst-maneuver RMS / max of mavcal's EKF with the full fit and on the data as sent (before).
@@ -109,7 +111,30 @@ def true_rig(truth: Truth) -> np.ndarray:
     return np.concatenate([geometry, np.radians([j["backlash_deg"] for j in joints])])
 
 
-def affine(truth: Truth, sensor: str, instance: int) -> Affine3 | None:
+def walk_in_force(truth: Truth, bundle: Path) -> list[dict[str, np.ndarray]] | None:
+    """Per IMU the bias walk's mean over the calibration phase (the bench's ``fc.truth_log``, lines picked by
+    the host's monotonic clock, which the recordings' host stamps share), or None without a log."""
+    log = Path(truth.fc.truth_log) if truth.fc.truth_log else None
+    if log is None or not log.exists():
+        return None
+    from mavcal.params.autopilot import autopilot as autopilot_of
+    from mavcal.service.phase import load_phase
+
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    phase = load_phase(bundle, "calibration", autopilot_of(manifest["identity"]["autopilot"]).imu_sources)
+    t_host = phase.series[("acc", 0)].t_host
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    inside = [line["imu"] for line in lines if t_host[0] <= line["host"] <= t_host[-1]]
+    if not inside:
+        return None
+    return [
+        {key: np.mean([walks[i][key] for walks in inside], axis=0) for key in ("accel", "gyro")}
+        for i in range(len(inside[0]))
+    ]
+
+
+def affine(truth: Truth, sensor: str, instance: int, walk: list | None = None) -> Affine3 | None:
+    """The truth's sensor model; an IMU's offset with the bias walk in force (``walk``) when given."""
     if sensor == "mag":
         if instance >= len(truth.compass):
             return None
@@ -119,7 +144,8 @@ def affine(truth: Truth, sensor: str, instance: int) -> Affine3 | None:
         return None
     imu = truth.imu[instance]
     key = "accel" if sensor == "acc" else "gyro"
-    return Affine3(np.array(getattr(imu, f"{key}_M")), np.array(getattr(imu, f"{key}_o")))
+    drift = walk[instance][key] if walk else np.zeros(3)
+    return Affine3(np.array(getattr(imu, f"{key}_M")), np.array(getattr(imu, f"{key}_o")) + drift)
 
 
 def score_sensor(fit: dict, true: Affine3, sensor: str) -> dict:
@@ -140,6 +166,7 @@ def score_sensor(fit: dict, true: Affine3, sensor: str) -> dict:
 
 def run_truth(seed: int, out: Path, speedup: float, plan: str) -> dict:
     truth = make_truth(seed)
+    truth.fc.truth_log = str(out / f"walk_{seed}.jsonl")
     path = out / f"truth_{seed}.toml"
     path.write_text(truth.dumps())
     bundle = out / f"session_{seed}"
@@ -179,9 +206,11 @@ def score_bundle(row: dict, bundle: Path, truth: Truth) -> dict:
         return row
     cal = json.loads(calibration.read_text())
     row["sensors"] = {}
+    walk = walk_in_force(truth, bundle)
+    row["bias_walk_scored"] = walk is not None
     for name, fit in cal.get("sensors", {}).items():
         sensor, instance = name[:-1], int(name[-1])
-        true = affine(truth, sensor, instance)
+        true = affine(truth, sensor, instance, walk)
         if true is not None and fit.get("sigma_K") is not None:
             row["sensors"][name] = score_sensor(fit, true, sensor)
     rig = cal.get("rig")

@@ -17,6 +17,7 @@ for the first seconds after boot (sensors.CompassRead); PX4's is sent with every
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -30,6 +31,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from mavcal.conventions.frames import G0  # noqa: E402
+from mavcal.errors import InputError  # noqa: E402
 from mavcal.sim.attitude import Mahony  # noqa: E402
 from mavcal.sim.firmware import IDENTITY, Firmware  # noqa: E402
 from mavcal.sim.gyro_cal import BootGyroCal  # noqa: E402
@@ -75,6 +77,26 @@ class Stream:
     next_due: float
 
 
+class WalkLog:
+    """The truth file's ``fc.truth_log``: the IMUs' bias walk as drawn, once per simulated second, each line
+    flushed (a bench that is killed keeps what it wrote)."""
+
+    def __init__(self, path: str) -> None:
+        try:
+            self.file = open(path, "a")  # open for the bench's whole life
+        except OSError as exc:
+            raise InputError(f"truth: fc.truth_log {path}: {exc.strerror}") from None
+        self.next_t = 0.0
+
+    def record(self, t: float, imus: list[ImuModel]) -> None:
+        if t < self.next_t:
+            return
+        self.next_t = math.floor(t) + 1.0  # on whole seconds, whatever the batches
+        walks = [{"accel": m.accel_bias.tolist(), "gyro": m.gyro_bias.tolist()} for m in imus]
+        self.file.write(json.dumps({"host": time.monotonic(), "t": t, "imu": walks}) + "\n")
+        self.file.flush()
+
+
 class Autopilot:
     def __init__(
         self, truth: Truth, firmware: Firmware, rig: RigEmulator, link: UdpLink, rng: np.random.Generator
@@ -85,6 +107,7 @@ class Autopilot:
         self.link = link
         self.dt = 1.0 / truth.fc.loop_hz
         self.imus = [ImuModel(imu, truth.earth.gravity, truth.fc.loop_hz, rng) for imu in truth.imu]
+        self.walk_log = WalkLog(truth.fc.truth_log) if truth.fc.truth_log else None
         self.compasses = [CompassModel(c, truth.earth.field_ned, rng) for c in truth.compass]
         hz = firmware.compass_hz
         self.compass_reads = [CompassRead(hz, truth.fc.compass_start) for _ in truth.compass] if hz else []
@@ -191,6 +214,8 @@ class Autopilot:
         self.fw.tick(float(ts[0]))
         r_be, omega, ring = self.plate(ts)
         raws = [m.sample(r_be, omega) for m in self.imus]
+        if self.walk_log is not None:
+            self.walk_log.record(float(ts[-1]), self.imus)
         if self.gyro_cal is not None:
             on = ts >= self.t_boot  # a batch can straddle the power-on of a reboot
             self.gyro_cal.feed([g[on] for _, g in raws], [a[on] for a, _ in raws])

@@ -68,6 +68,10 @@ signing_key = ""              # MAVLink 2 signing: 64 hex digits; the FC then si
                               # packet not signed with it, as a firmware with a signing key set does
 reset_at_param_set = 0        # the FC resets by itself (a brownout, a watchdog) right after storing the Nth
                               # PARAM_SET since the bench started, before it answers; 0 = never
+truth_log = ""                # a file the bench appends the IMUs' drawn bias walk to, once per simulated second
+                              # (JSON lines: "host" time.monotonic(), "t" simulated s, "imu" per IMU its walk's
+                              # "accel" and "gyro" part, SI): for benchmarks that score against the bias in
+                              # force, not the one at boot; "" = none
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
@@ -265,8 +269,10 @@ class Fc:
     chain_fault: str = ""
     signing_key: str = ""
     reset_at_param_set: int = 0
+    truth_log: str = ""
 
     def __post_init__(self) -> None:
+        self.truth_log = str(self.truth_log)
         self.highres_mag_bug = bool(self.highres_mag_bug)
         self.reset_at_param_set = int(_nonneg(self.reset_at_param_set, "fc.reset_at_param_set"))
         try:

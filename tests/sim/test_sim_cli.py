@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
 import time
 import tomllib
 
+import numpy as np
 import pytest
 from simbench import free_udp_port, run_bench
 
@@ -86,3 +88,26 @@ def test_udpin_endpoint_answers_the_peer_it_heard_and_sigterm_stops_cleanly():
         assert heartbeat is not None and heartbeat.get_srcSystem() == 1
         bench.process.send_signal(signal.SIGTERM)
         assert bench.process.wait(timeout=10) == 0
+
+
+def test_the_truth_log_has_the_bias_walk_as_drawn_once_per_simulated_second(tmp_path):
+    """Benchmarks score a fit against the bias in force, not the one at boot: the bench writes its walk."""
+    log = tmp_path / "walk.jsonl"
+    truth = Truth.ideal()
+    truth.imu[0].gyro_bias_walk = 1e-3  # rad/s/sqrt(s): about 1e-3 rad/s per simulated second and axis
+    truth.fc.truth_log = str(log)
+    path = tmp_path / "truth.toml"
+    path.write_text(truth.dumps())
+    with run_bench(truth=path, speedup=5):
+        deadline = time.monotonic() + 30
+        while (not log.exists() or len(log.read_text().splitlines()) < 6) and time.monotonic() < deadline:
+            time.sleep(0.1)  # waiting for the bench to get there, not deciding what it measured
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(lines) >= 6
+    t, host = np.array([line["t"] for line in lines]), np.array([line["host"] for line in lines])
+    assert np.allclose(np.diff(t), 1.0, atol=0.05) and np.all(np.diff(host) > 0)  # at the end of a sample batch
+    gyro = np.array([line["imu"][0]["gyro"] for line in lines])
+    accel = np.array([line["imu"][0]["accel"] for line in lines])
+    assert np.all(accel == 0.0)  # no accel walk in this truth
+    steps = np.diff(gyro, axis=0)
+    assert np.all(np.abs(steps) < 6e-3) and np.count_nonzero(steps) == steps.size
