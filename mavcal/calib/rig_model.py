@@ -147,10 +147,19 @@ def estimate_geometry(
     """
     if len(poses) < 6:
         raise FitQualityError(f"rig self-calibration needs at least 6 still poses, got {len(poses)}")
+    means = np.array([p.mean for p in poses])
+
+    def directions(kb: np.ndarray) -> np.ndarray:
+        """The readings' directions through the accelerometer's shape S and offset c (K = R S, b = R c)."""
+        k = kb[:9].reshape(3, 3)
+        rot, _ = polar(k, side="right")
+        shaped = means @ (rot.T @ k).T + rot.T @ kb[9:]
+        return shaped / np.linalg.norm(shaped, axis=1)[:, None]
+
+    accel_kb = np.concatenate([accel.K.ravel(), accel.b])
     rot, _ = polar(accel.K, side="right")
-    shaped = np.array([p.mean for p in poses]) @ (rot.T @ accel.K).T + rot.T @ accel.b  # S y + c
-    norm = np.linalg.norm(shaped, axis=1)
-    direction = shaped / norm[:, None]
+    norm = np.linalg.norm(means @ accel.K.T + accel.b, axis=1)
+    direction = directions(accel_kb)
     cov_cal = np.einsum("ij,njk,lk->nil", accel.K, np.array([p.cov for p in poses]), accel.K)
     sigma = np.sqrt(np.trace(cov_cal, axis1=1, axis2=2) / 3 / norm**2 + 2 * ENCODER_SIGMA**2)
     joints = np.array([p.euler for p in poses])
@@ -166,7 +175,7 @@ def estimate_geometry(
     x = full[free]
     used = np.arange(len(poses))
 
-    def residuals(x_free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    def residuals(x_free: np.ndarray, idx: np.ndarray, direction: np.ndarray = direction) -> np.ndarray:
         x = full.copy()
         x[free] = x_free
         geometry = RigGeometry(x[3:])
@@ -188,6 +197,12 @@ def estimate_geometry(
     dof = 2 * len(used) + len(levels) - int(free.sum())  # each direction residual has two free components
     chi2 = float(np.sum(sol.fun**2) / dof) if dof > 0 else float("nan")
     cov_free = information_inverse(jac) * max(1.0, chi2 if np.isfinite(chi2) else 1.0)
+    # the accelerometer's shape and offset are an estimate too (from the magnitudes, so independent of the
+    # directions): their covariance moves the rig's errors by d(x)/d(kb) = -pinv(J_x) J_kb (a two-step
+    # estimator). Left out, the pitch zero's sigma was half its scatter (4x MPU-6050 noise, 1 s holds)
+    moved = numeric_jacobian(lambda kb: residuals(x, used, directions(kb)), accel_kb)
+    gain = -np.linalg.pinv(jac) @ moved
+    cov_free = cov_free + gain @ accel.cov[:12, :12] @ gain.T
     cov = np.zeros((len(full), len(full)))
     cov[np.ix_(free, free)] = cov_free
     if not np.all(np.isfinite(np.diag(cov))):

@@ -144,3 +144,17 @@ def test_turns_that_fit_no_gear_play_are_an_error_not_a_play():
     statics, motions = _turns(truth, np.deg2rad(3.0), (360.0, -360.0, 180.0))
     with pytest.raises(FitQualityError, match="fit no gear play"):
         estimate_yaw_play(RigGeometry(), statics, motions)
+
+
+def test_the_rig_errors_sigmas_carry_the_accelerometer_shapes_own():
+    """The fast plan's 14 poses at 4x an MPU-6050's noise with 1 s holds (0.01 m/s² per pose mean): the
+    accelerometer's shape is fitted on the same poses' magnitudes, and its error moves the pitch zero. Without
+    the shape's covariance the pitch zero scattered at 2.1 times its sigma."""
+    truth = sy.draw_truth(np.random.default_rng(5), "acc")
+    z = []
+    for trial in range(60):
+        data = poses(fast_plan_joints(), RigGeometry(TRUE), truth, sigma=0.01, rng=np.random.default_rng(100 + trial))
+        geometry = estimate_geometry(data, fit_accel_hybrid(data))
+        z.append((geometry.params - TRUE)[:5] / geometry.sigma[:5])
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((0.6 < rms) & (rms < 1.4)), rms
