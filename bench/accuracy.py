@@ -113,7 +113,7 @@ def true_rig(truth: Truth) -> np.ndarray:
 
 def walk_in_force(truth: Truth, bundle: Path) -> list[dict[str, np.ndarray]] | None:
     """Per IMU the bias walk's mean over the calibration phase (the bench's ``fc.truth_log``, lines picked by
-    the host's monotonic clock, which the recordings' host stamps share), or None without a log."""
+    the host's wall clock, which stamps the tlogs too), or None without a log."""
     log = Path(truth.fc.truth_log) if truth.fc.truth_log else None
     if log is None or not log.exists():
         return None

@@ -93,7 +93,7 @@ class WalkLog:
             return
         self.next_t = math.floor(t) + 1.0  # on whole seconds, whatever the batches
         walks = [{"accel": m.accel_bias.tolist(), "gyro": m.gyro_bias.tolist()} for m in imus]
-        self.file.write(json.dumps({"host": time.monotonic(), "t": t, "imu": walks}) + "\n")
+        self.file.write(json.dumps({"host": time.time(), "t": t, "imu": walks}) + "\n")
         self.file.flush()
 
 

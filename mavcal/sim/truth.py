@@ -69,9 +69,9 @@ signing_key = ""              # MAVLink 2 signing: 64 hex digits; the FC then si
 reset_at_param_set = 0        # the FC resets by itself (a brownout, a watchdog) right after storing the Nth
                               # PARAM_SET since the bench started, before it answers; 0 = never
 truth_log = ""                # a file the bench appends the IMUs' drawn bias walk to, once per simulated second
-                              # (JSON lines: "host" time.monotonic(), "t" simulated s, "imu" per IMU its walk's
-                              # "accel" and "gyro" part, SI): for benchmarks that score against the bias in
-                              # force, not the one at boot; "" = none
+                              # (JSON lines: "host" the host's time.time(), as tlogs stamp what they record,
+                              # "t" simulated s, "imu" per IMU its walk's "accel" and "gyro" part, SI): for
+                              # benchmarks that score against the bias in force, not the one at boot; "" = none
 ```
 
 An ideal, noise-free truth is the one with every table empty (``Truth.ideal()``); ``Truth.default(seed)``
