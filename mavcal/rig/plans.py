@@ -188,6 +188,17 @@ def _move_time(start: np.ndarray, end: np.ndarray, v: float, a: float) -> float:
 
 
 # -- named plans ------------------------------------------------------------------------------------
+#: how far below its first pose a named plan starts each joint, deg
+APPROACH_DEG = 3.0
+
+
+def _approach(pose: tuple[float, float, float]) -> StaticPose:
+    """A touch below ``pose`` on every joint, so that the plan's first pose is reached moving up: each joint's
+    gear play then rests on a known side from the first sample (a phase that starts where the last one ended
+    moves nothing, and its first poses' play would be unknown: half the play off until the joint moves)."""
+    return StaticPose(tuple(float(v) for v in np.asarray(pose) - np.deg2rad(APPROACH_DEG)), 1)
+
+
 def paper_plan(hold_samples: int = 200, sphere_samples: int = 10) -> Plan:
     """Section III as written: 6 static poses, 2 rotations of 2 s per axis (20 and 50 deg/s), the 10 deg sphere."""
     statics = [_deg(0, 0, 0), _deg(180, 0, 0), _deg(90, 0, 0), _deg(-90, 0, 0), _deg(0, 90, 0), _deg(0, -90, 0)]
@@ -223,7 +234,8 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0, short_sample
     faces = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]
     corners = [(r, s * corner) for r in (45, 135, -135, -45) for s in (1, -1)]
     yaws = (0, 90, 180, -90)
-    segs: list[Segment] = [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
+    segs: list[Segment] = [_approach(LEVEL)]
+    segs += [StaticPose(LEVEL, still_hold_samples)] if still_hold_samples > 0 else []
     segs += [StaticPose(_deg(r, p, yaws[i % 4]), hold_samples) for i, (r, p) in enumerate(faces + corners)]
     # three turns per axis, each back against the last: whole turns both ways, then a half turn. A reversing
     # turn is short of its encoder count by the joint's gear play; with turns of one size that is exactly a
@@ -242,7 +254,7 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0, short_sample
 
 def verify_plan(hold_samples: int = 100) -> Plan:
     """Section IV: from level, roll 15, 30, -30 deg, then pitch, then yaw, each back to level; twice."""
-    segs: list[Segment] = [StaticPose(LEVEL, hold_samples)]
+    segs: list[Segment] = [_approach(LEVEL), StaticPose(LEVEL, hold_samples)]
     for _ in range(2):
         for i in range(3):
             for angle in (15.0, 30.0, -30.0):

@@ -8,7 +8,7 @@ from mavcal.cli import main
 def test_plan_show_named_and_file(tmp_path, capsys):
     assert main(["plan", "show", "verify"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 38 and lines[-1].startswith("plan verify: 37 segments, rig time")
+    assert len(lines) == 39 and lines[-1].startswith("plan verify: 38 segments, rig time")
     (tmp_path / "p.toml").write_text(
         '[[segments]]\ntype = "rotation"\naxis = "yaw"\nrate_dps = 13.74\nangle_deg = 360\n'
     )

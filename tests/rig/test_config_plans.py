@@ -137,18 +137,22 @@ def test_named_plans_shape_and_limits():
     assert {abs(s.angle_deg) for s in rotations} == {180.0, 360.0}
     assert not any(isinstance(s, pl.Sweep) for s in fast.segments)  # the compass is fitted on still poses
     verify = pl.verify_plan()
-    assert len(verify.segments) == 1 + 2 * 9 * 2
+    assert len(verify.segments) == 2 + 2 * 9 * 2
+    for plan in (fast, verify):  # level reached moving up on every joint: its gear play on a known side at once
+        assert plan.segments[0].samples == 1 and plan.segments[1].euler == pl.LEVEL
+        np.testing.assert_allclose(plan.segments[0].euler, -np.deg2rad(pl.APPROACH_DEG), rtol=1e-12)
     paper = pl.paper_plan()
     assert sum(isinstance(s, pl.Rotation) for s in paper.segments) == 6
     cfg = rc.RigConfig()
     assert pl.rig_time(pl.fast_plan(), cfg, 100) < pl.rig_time(pl.paper_plan(), cfg, 100)
     hold = pl.NAMED_PLANS["fast-hold"]()  # fast, opening with the 2 min still hold the report's Allan plots need
-    assert hold.segments[0] == pl.StaticPose(pl.LEVEL, 12000) and hold.segments[1:] == fast.segments
+    assert hold.segments[1] == pl.StaticPose(pl.LEVEL, 12000)
+    assert hold.segments[:1] + hold.segments[2:] == fast.segments
     assert pl.rig_time(hold, cfg, 100) == pytest.approx(pl.rig_time(fast, cfg, 100) + 120.0)
     precise = pl.NAMED_PLANS["precise"]()  # fast's moves, every hold 4x (the turn ends 2x): half the noise sigma
     assert [type(s) for s in precise.segments] == [type(s) for s in fast.segments]
     assert [s.samples for s in precise.segments if isinstance(s, pl.StaticPose)] == [
-        400 if s.samples == 100 else 100 for s in fast.segments if isinstance(s, pl.StaticPose)
+        {100: 400, 50: 100}.get(s.samples, s.samples) for s in fast.segments if isinstance(s, pl.StaticPose)
     ]
     extra = 14 * 3.0 + 13 * 0.5  # 14 poses 3 s longer; 0.5 s more at each axis's start, its 3 turn ends, the last level
     assert pl.rig_time(precise, cfg, 100) == pytest.approx(pl.rig_time(fast, cfg, 100) + extra)
