@@ -178,9 +178,8 @@ def score(
     """Score an attitude estimate (times on the FC's clock) on every maneuver after the first still pose.
 
     Its heading is first shifted to the encoders' by one constant, the median difference over every still
-    instant of the phase (an autopilot's yaw is magnetic, the rig's yaw zero is not north; the EKF of
-    :func:`check_attitude` takes its field from the first pose's compass readings, whose noise would otherwise
-    stay in every maneuver: 0.27 deg RMS of yaw on a board with 4x an HMC5883L's noise).
+    instant of the phase (an autopilot's yaw is magnetic, the rig's yaw zero is not north; a constant taken on
+    the first pose alone would leave that pose's heading noise in every maneuver).
     ``heading_per_maneuver``: the heading is aligned again on each maneuver's opening still time, for an
     estimator whose heading reference moves (ArduPilot's EKF3 drifted ~0.05 deg/s on SITL after
     converging, learning its compass and field states for minutes).
@@ -270,17 +269,18 @@ def check_attitude(
     mag_xyz = calibrated("mag", truncation_corrected(mag.xyz, mag.quantum))
     mag_b, mag_fresh = _bin_mean(np.asarray(mag.t_fc, float), mag_xyz, t0, dt, n)
     grid = t0 + (np.arange(n) + 0.5) * dt
-    ref, still, _ = _reference(rig, grid, settings)
+    ref, still, known = _reference(rig, grid, settings)
     start = _start_pose(still, max(2, int(settings.min_still_s * settings.rate_hz)))
-    at_start = mag_fresh[start]
-    if not at_start.any():
+    # the field in the rig's frame from every still compass reading (the first pose's ten or so would leave their
+    # noise in every heading after), and the start: the accelerometer's tilt with the encoders' heading
+    on_still = mag_fresh & still & known
+    on_still[: start.start] = False
+    if not on_still[start].any():
         raise InputError("attitude check: no compass reading on the first still pose")
-    r_eb0 = rotation_be(ref[start].mean(axis=0)).inv()
-    field_ned = r_eb0.apply(np.mean(mag_b[start][at_start], axis=0))
+    field_ned = np.mean(rotation_be(ref[on_still]).inv().apply(mag_b[on_still]), axis=0)
     gravity = np.array([0.0, 0.0, -settings.filter.gravity])
-    r0, _ = Rotation.align_vectors(
-        [gravity, field_ned], [acc_u[start].mean(axis=0), np.mean(mag_b[start][at_start], axis=0)], weights=[100, 1]
-    )
+    nose = rotation_be(ref[start].mean(axis=0)).inv().apply([1.0, 0.0, 0.0])
+    r0, _ = Rotation.align_vectors([gravity, nose], [acc_u[start].mean(axis=0), [1.0, 0.0, 0.0]], weights=[100, 1])
     x, y, z, w = r0.as_quat()
     sigma = {name: _sigma(noise, name, dt) for name in ("acc", "gyro")}
     sigma_mag = float(np.mean(noise["mag"].sample_std)) if noise and "mag" in noise else 1e-3
