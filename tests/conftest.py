@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tomllib
@@ -13,6 +14,12 @@ import pytest
 
 from mavcal.mavlink_bridge import connect
 from tests.simbench import run_bench
+
+# A shell without job control (`pytest &` in a script) starts its background jobs with SIGINT ignored, and an
+# ignored signal stays ignored in every child: the mavcal processes the tests interrupt would never see their
+# Ctrl-C (a CI rehearsal started that way: ArduPilot SITL's interrupted run exited 0 with the upload kept).
+# A handler, unlike SIG_IGN, is reset to the default in every child.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True)
