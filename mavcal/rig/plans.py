@@ -268,7 +268,7 @@ NAMED_PLANS = {
     "paper": paper_plan,
     "fast": fast_plan,
     "fast-hold": lambda: fast_plan(still_hold_samples=STILL_HOLD_SAMPLES),
-    "precise": lambda: fast_plan(*PRECISE_HOLD_SAMPLES[:1], short_samples=PRECISE_HOLD_SAMPLES[1], name="precise"),
+    "precise": lambda: fast_plan(PRECISE_HOLD_SAMPLES[0], short_samples=PRECISE_HOLD_SAMPLES[1], name="precise"),
     "verify": verify_plan,
 }
 
