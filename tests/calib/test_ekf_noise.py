@@ -150,8 +150,9 @@ def test_a_moving_heading_reference_is_aligned_per_maneuver_when_asked():
 
 
 def test_the_heading_constant_comes_from_every_still_instant_not_the_first_pose():
-    """The EKF's heading on its first pose carries that pose's compass noise (ten readings of a noisy board:
-    0.5 deg); one constant from every still instant leaves the maneuvers' yaw as it is."""
+    """An estimate whose heading is off on the first pose alone (a start on a few noisy compass readings: 0.5 deg
+    on a board with 4x an HMC5883L's noise): one constant from every still instant leaves the maneuvers' yaw as
+    it is, where one from the first pose put that 0.5 deg into every maneuver."""
     t = np.arange(0, 40, 0.02)
     ref = np.zeros((len(t), 3))
     moving = np.zeros(len(t), bool)
