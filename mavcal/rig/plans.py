@@ -252,9 +252,19 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0, short_sample
     return Plan(name or ("fast-hold" if still_hold_samples > 0 else "fast"), tuple(segs))
 
 
-def verify_plan(hold_samples: int = 100) -> Plan:
+#: FC samples of the verify plan's holds at the 100 Hz IMU streams: each maneuver's (0.6 s, about 0.7 s of
+#: still gyro with the servos' settle) and the opening's (2 s). PX4's EKF2 declares the vehicle at rest 1 s after
+#: its gyro last read above 0.05 rad/s (EstimatorInterface::checkIfVehicleAtRest) and then fuses the gyro as its
+#: own bias. With 1 s holds the flag came on just as the next move began; on PX4 SITL it stayed on 0.55 s into
+#: the move in 2 of 80 holds, the turn was taken as gyro bias, and the yaw-bias correlation put 2-3 deg into
+#: the heading, which the compass took a minute to remove (CI, 2026-12-18: 1.38 deg RMS on yaw -30 #2 after,
+#: a false "worse than before"). Holds clear of that onset measure the calibration, not that hazard.
+VERIFY_HOLD_SAMPLES = (60, 200)
+
+
+def verify_plan(hold_samples: int = VERIFY_HOLD_SAMPLES[0], opening_samples: int = VERIFY_HOLD_SAMPLES[1]) -> Plan:
     """Section IV: from level, roll 15, 30, -30 deg, then pitch, then yaw, each back to level; twice."""
-    segs: list[Segment] = [_approach(LEVEL), StaticPose(LEVEL, hold_samples)]
+    segs: list[Segment] = [_approach(LEVEL), StaticPose(LEVEL, opening_samples)]
     for _ in range(2):
         for i in range(3):
             for angle in (15.0, 30.0, -30.0):

@@ -209,6 +209,26 @@ def test_second_ctrl_c_skips_parking_but_torque_goes_off(own_rig):
     assert _torque(own_rig) == [0, 0, 0]
 
 
+#: PX4's EKF2 takes the vehicle as at rest 1 s after its gyro last read above 0.05 rad/s
+#: (EstimatorInterface::checkIfVehicleAtRest)
+PX4_AT_REST_S, PX4_MOVING_RAD_S = 1.0, 0.05
+
+
+def test_verify_plan_holds_stay_clear_of_px4s_at_rest_onset(ideal_rig):
+    """Between maneuvers the plate stands still well under PX4's at-rest window (a move that began as the flag
+    came on was taken as gyro bias: 2-3 deg of heading, plans.VERIFY_HOLD_SAMPLES), and the opening pose well
+    over it, measured on the servos' clock from what they report. The 1 s holds before stood still 1.06-1.2 s."""
+    with Rig(RigConfig(port=ideal_rig)) as rig:
+        log = rig.run(pl.verify_plan())
+    still = np.linalg.norm(log.joint_rates, axis=1) < PX4_MOVING_RAD_S
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]]))).reshape(-1, 2)
+    held = np.array([log.t_servo[e - 1] - log.t_servo[b] for b, e in runs])
+    opening = int(np.argmax(held > PX4_AT_REST_S))
+    assert held[opening] > 1.5 * PX4_AT_REST_S, held
+    maneuvers = held[opening + 1 : -1]  # the last still time is the plan's end
+    assert len(maneuvers) == 2 * 9 * 2 - 1 and maneuvers.max() < 0.85 * PX4_AT_REST_S, held
+
+
 def test_lost_bus_is_a_clear_rig_error(tmp_path):
     with rig_port(tmp_path, {}) as port:
         rig = Rig(RigConfig(port=port))
