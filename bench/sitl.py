@@ -6,7 +6,10 @@ and the autopilot's own ATTITUDE before and after the upload (deg RMS / max over
 A firmware adds itself with a ``RUNNERS`` entry (a context manager that yields the --fc and --rig of a
 running twin) and its ``ROWS``.
 
-    python bench/sitl.py [--firmware px4] [--speedup 2]
+    python bench/sitl.py [--firmware px4] [--speedup 2] [--row "small errors"] [--repeat 4]
+
+``--repeat`` runs each chosen row that many times and ends with its count of exit 0: the PX4 estimator's
+events come and go between runs of one truth.
 """
 
 from __future__ import annotations
@@ -105,17 +108,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--firmware", choices=sorted(RUNNERS), action="append")
     ap.add_argument("--speedup", type=float, default=2.0)
+    ap.add_argument("--row", default="", help="only the rows whose truth name holds this")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each row")
     args = ap.parse_args()
     chosen = args.firmware or sorted(RUNNERS)
     print(
         f"{'firmware':<9} {'truth':<24} {'exit':>4} {'wall s':>7} {'rig s':>6} {'worst z':>7}  "
         f"{'full-fit EKF':>14}  {'ATTITUDE before':>16}  {'ATTITUDE after':>15}"
     )
-    for firmware, name, truth, rig_truth in ROWS:
-        if firmware not in chosen:
+    passed: dict[str, list[bool]] = {}
+    for firmware, name, truth, rig_truth in [r for r in ROWS for _ in range(args.repeat)]:
+        if firmware not in chosen or args.row not in name:
             continue
         with tempfile.TemporaryDirectory(prefix=f"mavcal-sitl-{firmware}-") as tmp:
             r = run_row(firmware, truth, rig_truth, args.speedup, Path(tmp))
+        passed.setdefault(f"{firmware} {name}", []).append(r["exit"] == 0)
         s = r.get("summary", {})
         error = f"  {r['error']}" if r["error"] else ""
         print(
@@ -123,6 +130,8 @@ def main() -> None:
             f"{r.get('worst_z', float('nan')):>7.2f}  {_cell(s, 'ekf_full_fit'):>14}  "
             f"{_cell(s, 'autopilot_before'):>16}  {_cell(s, 'autopilot_after'):>15}{error}"
         )
+    for row, ok in passed.items():
+        print(f"{row}: exit 0 in {sum(ok)} of {len(ok)} runs")
 
 
 if __name__ == "__main__":
