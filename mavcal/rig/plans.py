@@ -257,7 +257,7 @@ def fast_plan(hold_samples: int = 100, still_hold_samples: int = 0, short_sample
 #: its gyro last read above 0.05 rad/s (EstimatorInterface::checkIfVehicleAtRest) and then fuses the gyro as its
 #: own bias. With 1 s holds the flag came on just as the next move began; on PX4 SITL it stayed on 0.55 s into
 #: the move in 3 of 335 such holds over 4 runs, the turn was taken as gyro bias, and the yaw-bias correlation put
-#: 2-3 deg into the heading, which the compass took a minute to remove (CI, 2026-12-18: 1.38 deg RMS on yaw -30 #2
+#: 2-3 deg into the heading, which the compass took a minute to remove (stop 22's CI: 1.38 deg RMS on yaw -30 #2
 #: after, a false "worse than before"). Holds clear of that onset measure the calibration, not that hazard.
 VERIFY_HOLD_SAMPLES = (60, 200)
 
